@@ -1,0 +1,48 @@
+# radium-pipeline: every command a user needs. `make setup` then `make test` on a fresh machine.
+SHELL := /bin/bash
+PYTHON ?= python3.11
+VENV := .venv
+PY := $(VENV)/bin/python
+TASK ?= power57
+METHOD ?=
+SEED ?=
+EXECUTOR ?=
+ARGS ?=
+MLFLOW_PORT ?= 5000
+
+.PHONY: setup test experiment bench mlflow-ui clean help
+
+help:
+	@echo "make setup                      one virtual environment (.venv) with pinned dependencies"
+	@echo "make test                       the whole test suite"
+	@echo "make experiment TASK=power57    run RADIUM (METHOD=r1|r0|gd_a|gd_r|l2c SEED=0 EXECUTOR=local ARGS='rounds=5')"
+	@echo "make bench                      benchmarks (power flow throughput, end-to-end run)"
+	@echo "make mlflow-ui                  the MLflow dashboard on http://127.0.0.1:$(MLFLOW_PORT)"
+
+$(VENV)/.installed: requirements.lock pyproject.toml
+	$(PYTHON) -m venv $(VENV)
+	$(PY) -m pip install --quiet --upgrade "pip==26.3" "setuptools==80.9.0" "wheel==0.45.1"
+	$(PY) -m pip install --quiet -r requirements.lock
+	$(PY) -m pip install --quiet --no-deps --no-build-isolation -e .
+	touch $@
+
+setup: $(VENV)/.installed
+
+test: setup
+	$(PY) -m pytest -q
+
+experiment: setup
+	$(PY) -m pipeline experiment $(TASK) \
+		$(if $(METHOD),--method $(METHOD)) $(if $(SEED),--seed $(SEED)) \
+		$(if $(EXECUTOR),--executor $(EXECUTOR)) $(ARGS)
+
+bench: setup
+	$(PY) benchmarks/bench_powerflow.py
+	$(PY) benchmarks/bench_experiment.py
+
+mlflow-ui: setup
+	MLFLOW_SERVER_ENABLE_JOB_EXECUTION=false $(VENV)/bin/mlflow ui --backend-store-uri sqlite:///mlflow.db \
+		--host 127.0.0.1 --port $(MLFLOW_PORT) --workers 1
+
+clean:
+	rm -rf $(VENV) .pytest_cache .jax_cache
