@@ -1,0 +1,92 @@
+"""Population log-densities of RADIUM: ELU potentials, tempered repair and failure posteriors.
+
+Every log-density here maps a population `x: (chains, dim)` to `(chains,)` and is SEPARABLE
+(row i depends only on x[i]), so one reverse pass over `fn(x).sum()` gives every chain's
+gradient at once; `value_and_grad_per_chain` packages that contract for the samplers.
+"""
+
+from __future__ import annotations
+
+from typing import Any, Callable
+
+import jax
+import jax.numpy as jnp
+
+Array = jax.Array
+PopulationLogdensity = Callable[[Array], Array]  # (chains, dim) -> (chains,)
+
+
+def failure_potential(cost: Array, failure_level: float, scale: float) -> Array:
+    """Failure log-likelihood -L * elu(J* - J): a linear pull toward J > J*, a bonus < L beyond.
+
+    Paper eq. (failure_logprob_basic) with the reference code's scale L; elementwise.
+    """
+    return -scale * jax.nn.elu(failure_level - cost)
+
+
+def repair_potential(cost: Array, failure_level: float, scale: float) -> Array:
+    """Repair log-likelihood -L * elu(J - J*): a linear penalty for failures, a bonus < L for margin.
+
+    Paper eq. (repair_logprob_basic) with the reference code's scale L; elementwise.
+    """
+    return -scale * jax.nn.elu(cost - failure_level)
+
+
+def pairwise_costs(problem: Any, thetas: Array, phis: Array) -> Array:
+    """J on the full grid: `thetas: (a, dt)`, `phis: (b, dp)` -> `(a, b)`, entry [i, j] = J(theta_i, phi_j).
+
+    Uses ONE `problem.cost_batch` call on the a*b flattened pairs (batched kernels are fast on big batches).
+    """
+    num_thetas, num_phis = thetas.shape[0], phis.shape[0]
+    theta_pairs = jnp.repeat(thetas, num_phis, axis=0)  # (a*b, dt): row i*b + j is theta_i
+    phi_pairs = jnp.tile(phis, (num_thetas, 1))  # (a*b, dp): row i*b + j is phi_j
+    return problem.cost_batch(theta_pairs, phi_pairs).reshape(num_thetas, num_phis)
+
+
+def make_repair_logdensity(problem: Any, phis: Array, tau: float | Array,
+                           scale: float) -> PopulationLogdensity:
+    """Tempered repair posterior over policies, against the failure population `phis: (n, dp)`.
+
+    fn(thetas: (c, dt)) -> (c,) = log p_theta0(theta_i) + tau * mean_j repair_potential(J(theta_i, phi_j));
+    tau multiplies only the potential, never the prior.
+    """
+
+    def repair_logdensity(thetas: Array) -> Array:
+        costs = pairwise_costs(problem, thetas, phis)  # (c, n)
+        potential = repair_potential(costs, problem.failure_level, scale).mean(axis=1)
+        return jax.vmap(problem.theta_logprior)(thetas) + tau * potential
+
+    return repair_logdensity
+
+
+def make_failure_logdensity(problem: Any, thetas: Array, tau: float | Array,
+                            scale: float) -> PopulationLogdensity:
+    """Tempered failure posterior over environments, attacking the policy population `thetas: (n, dt)`.
+
+    fn(phis: (c, dp)) -> (c,) = log p_phi0(phi_i) + tau * mean_j failure_potential(J(theta_j, phi_i));
+    tau multiplies only the potential, never the prior.
+    """
+
+    def failure_logdensity(phis: Array) -> Array:
+        costs = pairwise_costs(problem, thetas, phis)  # (n, c)
+        potential = failure_potential(costs, problem.failure_level, scale).mean(axis=0)
+        return jax.vmap(problem.phi_logprior)(phis) + tau * potential
+
+    return failure_logdensity
+
+
+def value_and_grad_per_chain(logdensity_fn: PopulationLogdensity) -> Callable[[Array], tuple[Array, Array]]:
+    """Per-chain values `(c,)` and gradients `(c, d)` of a separable population log-density.
+
+    Valid only because row i of `logdensity_fn(x)` depends on x[i] alone: then d(sum)/dx[i] = d fn(x)[i]/dx[i].
+    """
+
+    def summed(position: Array) -> tuple[Array, Array]:
+        values = logdensity_fn(position)
+        return values.sum(), values
+
+    def value_and_grad(position: Array) -> tuple[Array, Array]:
+        (_, values), grads = jax.value_and_grad(summed, has_aux=True)(position)
+        return values, grads
+
+    return value_and_grad

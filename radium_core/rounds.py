@@ -1,0 +1,207 @@
+"""RADIUM's rounds (paper Alg. 1): K kernel steps per population per round, repair then predict.
+
+`make_population_update` is the building block a distributed caller jits once and calls every
+round; `make_radium` chains the rounds into one pure `lax.scan` (tests, theory checks, small runs).
+"""
+
+from __future__ import annotations
+
+from typing import Any, Callable, NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+from radium_core import keys as keys_lib
+from radium_core import reinforce, samplers, schedules
+from radium_core.logdensity import make_failure_logdensity, make_repair_logdensity
+from radium_core.methods import Method
+
+Array = jax.Array
+
+
+class RoundSettings(NamedTuple):
+    """Per-population settings of one round (one set for repair, one for predict)."""
+
+    steps_per_round: int  # K kernel steps per round
+    step_size: float
+    grad_clip: float = float("inf")  # clip relative to the noise norm (samplers.clip_to_norm)
+    potential_scale: float = 1.0  # L in -L * elu(...)
+    perturbation_stddev: float = 0.1  # REINFORCE sigma
+    baseline_update_rate: float = 0.5  # REINFORCE beta
+
+
+class PopulationInfo(NamedTuple):
+    """Per-chain diagnostics of one population update over the K steps of a round."""
+
+    acceptance_rate: Array  # (c,) mean over the K steps
+    nan_count: Array  # (c,) int32: steps whose proposal was non-finite
+    grad_norm: Array  # (c,) stored gradient norm after the last step (0 for REINFORCE / RMH)
+    logdensity: Array  # (c,) final log-density under this round's target
+
+
+class RadiumTrace(NamedTuple):
+    """Stacked per-round outputs of `make_radium` (N rounds, n chains per population)."""
+
+    thetas: Array  # (N, n, dt)
+    phis: Array  # (N, n, dp)
+    theta_logdensity: Array  # (N, n) repair log-density of each theta, against the previous phis
+    phi_logdensity: Array  # (N, n) failure log-density of each phi, against the new thetas
+    repair_info: PopulationInfo  # leaves (N, n)
+    predict_info: PopulationInfo  # leaves (N, n)
+    tau: Array  # (N,) tempering factor of each round
+    repair_stochastic: Array  # (N,) bool: the repair kernel ran with noise
+    predict_stochastic: Array  # (N,) bool
+    repaired: Array  # () bool: whether the method updates thetas (for final_policy)
+
+
+def make_population_update(problem: Any, method: Method, settings: RoundSettings, population: int) -> Callable:
+    """Build `update(keys: (c, 2), positions: (c, d), others: (n, d_other), tau, stochastic)`.
+
+    Returns `(positions (c, d), logdensity (c,), PopulationInfo)`. Re-initialises the sampler
+    against this round's target, then runs K steps in a lax.scan. `stochastic` is the caller's
+    "not quenched" flag and is AND-ed with `method.use_noise`; tau and stochastic may be traced,
+    so one jit of `update` serves every round. Chain i's result depends only on keys[i], positions[i]
+    and `others`, so chains can be split across workers freely.
+    """
+    if population == keys_lib.REPAIR:
+        make_logdensity = make_repair_logdensity
+    elif population == keys_lib.PREDICT:
+        make_logdensity = make_failure_logdensity
+    else:
+        raise ValueError(f"population must be REPAIR ({keys_lib.REPAIR}) or PREDICT ({keys_lib.PREDICT})")
+
+    if method.kernel == "reinforce":
+        kernel = reinforce.build_kernel(settings.perturbation_stddev, settings.baseline_update_rate)
+
+        def init_state(positions, logdensity_fn):
+            return reinforce.init(positions, logdensity_fn)
+    elif method.kernel == "langevin":
+        kernel = samplers.build_kernel(method.use_gradients, method.use_mh, settings.grad_clip)
+
+        def init_state(positions, logdensity_fn):
+            return samplers.init(positions, logdensity_fn, settings.grad_clip, method.use_gradients)
+    else:
+        raise ValueError(f"unknown kernel {method.kernel!r}; allowed: 'langevin', 'reinforce'")
+
+    def update(keys: Array, positions: Array, others: Array, tau, stochastic) -> tuple[Array, Array, PopulationInfo]:
+        logdensity_fn = make_logdensity(problem, others, tau, settings.potential_scale)
+        stochastic = jnp.logical_and(stochastic, method.use_noise)
+        state = init_state(positions, logdensity_fn)
+
+        def one_step(carry, keys_now):
+            state, accept_sum, nan_count = carry
+            state, info = kernel(keys_now, state, logdensity_fn, settings.step_size, stochastic)
+            carry = (state, accept_sum + info.acceptance_rate, nan_count + info.is_nan.astype(jnp.int32))
+            return carry, info.grad_norm
+
+        num_chains = positions.shape[0]
+        carry0 = (state, jnp.zeros(num_chains, positions.dtype), jnp.zeros(num_chains, jnp.int32))
+        (state, accept_sum, nan_count), grad_norms = jax.lax.scan(
+            one_step, carry0, keys_lib.step_keys(keys, settings.steps_per_round))
+        grad_norm = grad_norms[-1] if settings.steps_per_round > 0 else jnp.zeros(num_chains, positions.dtype)
+        info = PopulationInfo(accept_sum / max(settings.steps_per_round, 1), nan_count, grad_norm,
+                              state.logdensity)
+        return state.position, state.logdensity, info
+
+    return update
+
+
+class RoundSchedule(NamedTuple):
+    """What changes from round to round: the tempering factor and each population's noise switch."""
+
+    tau: Array  # () tempering factor tau_i
+    repair_stochastic: Array  # () bool: repair kernel runs with noise (False: quenched or noise-free method)
+    predict_stochastic: Array  # () bool
+
+
+def round_schedule(method: Method, round_index, num_rounds: int, quench_rounds: int,
+                   alpha: float | None) -> RoundSchedule:
+    """tau_i and the quench flags of the 1-based round i; the one definition shared by every round loop.
+
+    Repair is quenched if method.quench and i > N - n_q; predict too only if not method.quench_dps_only.
+    """
+    tau = schedules.tempering(round_index, num_rounds, alpha)
+    quenched = jnp.logical_and(method.quench, schedules.is_quench_round(round_index, num_rounds, quench_rounds))
+    predict_quenched = jnp.logical_and(quenched, not method.quench_dps_only)
+    return RoundSchedule(tau, jnp.logical_and(~quenched, method.use_noise),
+                         jnp.logical_and(~predict_quenched, method.use_noise))
+
+
+def _idle_info(logdensity: Array) -> PopulationInfo:
+    """Diagnostics of a population that is not updated this round."""
+    zeros = jnp.zeros_like(logdensity)
+    return PopulationInfo(zeros, jnp.zeros(logdensity.shape, jnp.int32), zeros, logdensity)
+
+
+def make_radium(problem: Any, method: Method, settings_repair: RoundSettings, settings_predict: RoundSettings,
+                num_rounds: int, quench_rounds: int, alpha: float | None, seed: int) -> Callable:
+    """Build `run(thetas0: (n, dt), phis0: (n, dp)) -> RadiumTrace`: all N rounds as one lax.scan.
+
+    Round i (1-based): round_schedule(...); repair every theta against the current phis (if
+    method.repair), then predict every phi against the NEW thetas (if method.predict); chain keys are
+    chain_round_keys(seed, population, arange(n), i), so a per-round loop over jitted
+    make_population_update calls reproduces this trace.
+    """
+    repair_update = make_population_update(problem, method, settings_repair, keys_lib.REPAIR)
+    predict_update = make_population_update(problem, method, settings_predict, keys_lib.PREDICT)
+    scale_repair, scale_predict = settings_repair.potential_scale, settings_predict.potential_scale
+
+    rounds = jnp.arange(1, num_rounds + 1)
+    # (2, N, 2): per population and round, computed once here; chain indices are folded in by `run`.
+    round_keys = jnp.stack([jax.vmap(lambda i, p=population: keys_lib.population_round_key(seed, p, i))(rounds)
+                            for population in (keys_lib.REPAIR, keys_lib.PREDICT)])
+
+    def run(thetas0: Array, phis0: Array) -> RadiumTrace:
+        num_thetas, num_phis = thetas0.shape[0], phis0.shape[0]
+        if num_thetas == num_phis:  # one PRNG call for both populations: (2, N, n, 2)
+            repair_keys, predict_keys = keys_lib.chain_keys(round_keys, jnp.arange(num_thetas))
+        else:
+            repair_keys = keys_lib.chain_keys(round_keys[0], jnp.arange(num_thetas))
+            predict_keys = keys_lib.chain_keys(round_keys[1], jnp.arange(num_phis))
+
+        def one_round(carry, round_inputs):
+            thetas, phis = carry
+            round_index, round_repair_keys, round_predict_keys = round_inputs
+            tau, repair_stochastic, predict_stochastic = round_schedule(
+                method, round_index, num_rounds, quench_rounds, alpha)
+
+            if method.repair:
+                thetas, theta_ld, repair_info = repair_update(round_repair_keys, thetas, phis, tau, repair_stochastic)
+            else:
+                theta_ld = make_repair_logdensity(problem, phis, tau, scale_repair)(thetas)
+                repair_info = _idle_info(theta_ld)
+
+            if method.predict:
+                phis, phi_ld, predict_info = predict_update(round_predict_keys, phis, thetas, tau, predict_stochastic)
+            else:
+                phi_ld = make_failure_logdensity(problem, thetas, tau, scale_predict)(phis)
+                predict_info = _idle_info(phi_ld)
+
+            outputs = (thetas, phis, theta_ld, phi_ld, repair_info, predict_info, tau,
+                       repair_stochastic, predict_stochastic)
+            return (thetas, phis), outputs
+
+        _, outputs = jax.lax.scan(one_round, (jnp.asarray(thetas0), jnp.asarray(phis0)),
+                                  (rounds, repair_keys, predict_keys))
+        return RadiumTrace(*outputs, repaired=jnp.asarray(method.repair))
+
+    return run
+
+
+def select_final_policy(thetas: Array, theta_logdensity: Array, repaired=True) -> Array:
+    """The returned policy of a run from its last round: `thetas: (n, dt)`, `theta_logdensity: (n,)`.
+
+    argmax of the repair log-density if the method repairs, else chain 0 (reference §1.3).
+    """
+    index = jnp.where(repaired, jnp.argmax(theta_logdensity), 0)
+    return thetas[index]
+
+
+def final_policy(trace: RadiumTrace) -> Array:
+    """`(dt,)`: thetas[-1, argmax(theta_logdensity[-1])] if the method repairs, else thetas[-1, 0]."""
+    return select_final_policy(trace.thetas[-1], trace.theta_logdensity[-1], trace.repaired)
+
+
+def final_failures(trace: RadiumTrace) -> Array:
+    """`(n, dp)`: the whole last prediction population, the failures attacking the final policy."""
+    return trace.phis[-1]

@@ -1,0 +1,138 @@
+"""One Langevin-family kernel over a population of chains: MALA, RMH, ULA, gradient ascent (GD).
+
+RADIUM swaps sub-solvers by flags (paper Sec. Approach; reference §1.5), so one kernel with
+`use_gradients` / `use_mh` / `stochastic` covers R_1, R_0, ULA, GD_a/GD_r and the quench rounds.
+
+Usage (blackjax style: pure functions, the caller jits the whole loop):
+    state = init(position, logdensity_fn, grad_clip)           # position: (chains, dim)
+    kernel = build_kernel(use_gradients=True, use_mh=True, grad_clip=grad_clip)
+    state, info = kernel(keys, state, logdensity_fn, step_size, stochastic)   # keys: (chains, 2)
+
+`logdensity_fn` maps `(chains, dim) -> (chains,)` and must be separable across chains (see
+`radium_core.logdensity`). Modes: MALA = grad + MH + stochastic; RMH = no grad + MH; ULA = grad,
+no MH; GD = stochastic False (always accepts: x <- x + step * g); neither = static.
+"""
+
+from __future__ import annotations
+
+from typing import Callable, NamedTuple
+
+import jax
+import jax.numpy as jnp
+from jax.scipy.special import log_ndtr
+
+from radium_core.logdensity import PopulationLogdensity, value_and_grad_per_chain
+
+Array = jax.Array
+
+
+class SamplerState(NamedTuple):
+    """A population of chains; `logdensity_grad` is stored already cleaned and clipped."""
+
+    position: Array  # (chains, dim)
+    logdensity: Array  # (chains,)
+    logdensity_grad: Array  # (chains, dim)
+
+
+class StepInfo(NamedTuple):
+    """Per-chain diagnostics of one kernel step (the REINFORCE kernel returns the same type)."""
+
+    acceptance_rate: Array  # (chains,) probability of accepting this step's proposal
+    is_accepted: Array  # (chains,) bool
+    is_nan: Array  # (chains,) bool: the proposal's log-density or gradient was non-finite
+    grad_norm: Array  # (chains,) norm of the stored (clipped) gradient after the step
+
+
+def chain_noise(keys: Array, dim: int) -> tuple[Array, Array]:
+    """Each chain's standard-normal draw `xi: (chains, dim)` and log-uniform `(chains,)` for MH.
+
+    One N(0, I_{dim+1}) draw per chain key (vmapped, so a chain's draw never depends on the other
+    chains in the batch); the extra coordinate z gives log U = log Phi(z), U ~ Uniform(0, 1).
+    One PRNG call per step keeps XLA compile times low (each threefry instance costs ~0.3 s on CPU).
+    """
+    draws = jax.vmap(lambda key: jax.random.normal(key, (dim + 1,)))(keys)
+    return draws[:, :dim], log_ndtr(draws[:, dim])
+
+
+def clip_to_norm(grad: Array, max_norm: Array) -> Array:
+    """Rescale each row of `grad: (chains, dim)` whose L2 norm exceeds `max_norm: (chains,)` to that norm.
+
+    The reference's "normalize_gradients": the threshold is relative to the noise norm (≈ sqrt(dim)).
+    """
+    norm = jnp.linalg.norm(grad, axis=-1)
+    factor = jnp.where(norm > max_norm, max_norm / jnp.where(norm > 0, norm, 1.0), 1.0)
+    return grad * factor[:, None]
+
+
+def _evaluate(logdensity_fn: PopulationLogdensity, position: Array, use_gradients: bool) -> tuple[Array, Array]:
+    """Values `(c,)` and gradients `(c, d)`; gradient-free modes skip the reverse pass (zeros)."""
+    if use_gradients:
+        return value_and_grad_per_chain(logdensity_fn)(position)
+    return logdensity_fn(position), jnp.zeros_like(position)
+
+
+def init(position: Array, logdensity_fn: PopulationLogdensity, grad_clip: float = jnp.inf,
+         use_gradients: bool = True) -> SamplerState:
+    """Start chains at `position: (c, d)`: evaluate log-density and gradient, clean and clip them.
+
+    The init clip threshold is grad_clip * sqrt(d), the expected norm of a N(0, I_d) draw (the step
+    uses the actual draw's norm). Non-finite gradient entries become 0 and a non-finite log-density
+    becomes -inf, so the state never holds NaN and any finite proposal is accepted from there.
+    """
+    position = jnp.asarray(position)
+    logdensity, grad = _evaluate(logdensity_fn, position, use_gradients)
+    grad = jnp.where(jnp.isfinite(grad), grad, 0.0)
+    threshold = jnp.full(position.shape[:1], grad_clip * jnp.sqrt(position.shape[-1]), dtype=position.dtype)
+    grad = clip_to_norm(grad, threshold)
+    logdensity = jnp.where(jnp.isfinite(logdensity), logdensity, -jnp.inf)
+    return SamplerState(position, logdensity, grad)
+
+
+def _log_transition(to: Array, start: Array, start_grad: Array, step_size) -> Array:
+    """log q(to | start) up to a constant, for the Langevin proposal N(start + step*g, 2 step I)."""
+    residual = to - start - step_size * start_grad
+    return -jnp.sum(residual**2, axis=-1) / (4.0 * step_size)
+
+
+def build_kernel(use_gradients: bool, use_mh: bool, grad_clip: float = jnp.inf) -> Callable:
+    """Build `kernel(keys, state, logdensity_fn, step_size, stochastic) -> (SamplerState, StepInfo)`.
+
+    `use_gradients`, `use_mh` and `grad_clip` are static; `step_size` and `stochastic` may be traced.
+    """
+
+    def kernel(keys: Array, state: SamplerState, logdensity_fn: PopulationLogdensity,
+               step_size, stochastic=True) -> tuple[SamplerState, StepInfo]:
+        position = state.position
+        grad = state.logdensity_grad if use_gradients else jnp.zeros_like(position)
+        xi, log_uniform = chain_noise(keys, position.shape[-1])
+        noise_scale = jnp.where(stochastic, jnp.sqrt(2.0 * step_size), 0.0)
+        proposal = position + step_size * grad + noise_scale * xi
+
+        new_logdensity, new_grad = _evaluate(logdensity_fn, proposal, use_gradients)
+        is_nan = ~(jnp.isfinite(new_logdensity) & jnp.all(jnp.isfinite(new_grad), axis=-1))
+        new_grad = clip_to_norm(new_grad, jnp.linalg.norm(xi, axis=-1) * grad_clip)
+
+        if use_mh:
+            log_alpha = (new_logdensity - state.logdensity
+                         + _log_transition(position, proposal, new_grad, step_size)
+                         - _log_transition(proposal, position, grad, step_size))
+            log_alpha = jnp.where(jnp.isnan(log_alpha), -jnp.inf, log_alpha)
+            mh_accept = jnp.where(stochastic, log_uniform < log_alpha, True)
+            acceptance_rate = jnp.where(stochastic, jnp.exp(jnp.minimum(log_alpha, 0.0)), 1.0)
+        else:
+            mh_accept = jnp.ones_like(is_nan)
+            acceptance_rate = jnp.ones_like(new_logdensity)
+        is_accepted = mh_accept & ~is_nan
+        acceptance_rate = jnp.where(is_nan, 0.0, acceptance_rate)
+
+        keep = is_accepted[:, None]
+        new_state = SamplerState(
+            position=jnp.where(keep, proposal, position),
+            logdensity=jnp.where(is_accepted, new_logdensity, state.logdensity),
+            logdensity_grad=jnp.where(keep, new_grad, state.logdensity_grad),
+        )
+        info = StepInfo(acceptance_rate, is_accepted, is_nan,
+                        jnp.linalg.norm(new_state.logdensity_grad, axis=-1))
+        return new_state, info
+
+    return kernel

@@ -1,0 +1,73 @@
+"""Test-set statistics: the exact Clopper-Pearson interval against scipy, cost summaries on known arrays.
+
+Each function is compiled once (module-level jit, one input shape, XLA's lowest backend optimisation
+level) to keep the suite fast.
+"""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+import scipy.stats
+
+from radium_core.evaluation import clopper_pearson, cost_statistics
+
+FAST_COMPILE = {"xla_backend_optimization_level": 0}
+CLOPPER_PEARSON = jax.jit(clopper_pearson, compiler_options=FAST_COMPILE)
+COST_STATISTICS = jax.jit(cost_statistics, compiler_options=FAST_COMPILE)
+
+
+def scipy_interval(k, n, confidence):
+    tail = 0.5 * (1.0 - np.asarray(confidence, np.float64))
+    k, n = np.asarray(k, np.float64), np.asarray(n, np.float64)
+    with np.errstate(all="ignore"):
+        lower = np.where(k == 0, 0.0, scipy.stats.beta.ppf(tail, k, n - k + 1))
+        upper = np.where(k == n, 1.0, scipy.stats.beta.ppf(1.0 - tail, k + 1, n - k))
+    return lower, upper
+
+
+def test_clopper_pearson_matches_scipy():
+    pairs = [(k, n) for n in (1, 2, 5, 10, 37, 100, 1000, 2000) for k in sorted({0, 1, 2, n // 3, n // 2, n - 1, n})
+             if k <= n]
+    k, n = np.array(pairs, dtype=np.float64).T
+    confidence = np.where(np.arange(len(k)) % 3 == 0, 0.9, 0.95)  # two confidence levels in one call
+    lower, upper = CLOPPER_PEARSON(k, n, confidence)
+    expected_lower, expected_upper = scipy_interval(k, n, confidence)
+    np.testing.assert_allclose(np.asarray(lower), expected_lower, rtol=0, atol=1e-5)
+    np.testing.assert_allclose(np.asarray(upper), expected_upper, rtol=0, atol=1e-5)
+    assert np.all(np.asarray(lower) <= k / n) and np.all(np.asarray(upper) >= k / n)
+    assert np.all(np.asarray(lower)[k == 0] == 0.0) and np.all(np.asarray(upper)[k == n] == 1.0)
+    # k = 0 of n = 1000 at 95%: upper = 1 - 0.025^(1/n), about 3.7 / n ("rule of three")
+    index = pairs.index((0, 1000))
+    assert confidence[index] == 0.95
+    np.testing.assert_allclose(float(upper[index]), 1.0 - 0.025 ** (1.0 / 1000), atol=1e-6)
+
+
+def known_costs():
+    """(100,): 1..100 with entry 0 (cost 1.0) replaced by NaN."""
+    return jnp.arange(1.0, 101.0).at[0].set(jnp.nan)
+
+
+def test_cost_statistics_on_a_known_array():
+    stats = COST_STATISTICS(known_costs(), 90.0)
+    reference = np.arange(2.0, 101.0)  # the non-NaN costs
+    assert int(stats.failure_count) == 10 and int(stats.num_samples) == 99 and int(stats.nan_count) == 1
+    assert float(stats.failure_rate) == pytest.approx(10 / 99)
+    expected_lower, expected_upper = scipy_interval(10, 99, 0.95)
+    assert float(stats.failure_rate_ci_low) == pytest.approx(float(expected_lower), abs=1e-5)
+    assert float(stats.failure_rate_ci_high) == pytest.approx(float(expected_upper), abs=1e-5)
+    assert float(stats.mean_cost) == pytest.approx(reference.mean())
+    assert float(stats.std_cost) == pytest.approx(reference.std(), rel=1e-6)
+    assert float(stats.min_cost) == 2.0 and float(stats.max_cost) == 100.0
+    for q in (25, 50, 75, 90, 95, 99):
+        assert float(getattr(stats, f"p{q}_cost")) == pytest.approx(np.percentile(reference, q), rel=1e-6)
+    for value in stats:
+        assert np.isfinite(float(value))
+
+
+def test_failure_is_strictly_above_the_level():
+    stats = COST_STATISTICS(known_costs(), 91.0)  # 91 itself is not a failure
+    assert int(stats.failure_count) == 9
+    stats = COST_STATISTICS(known_costs(), 100.0)  # no failures: the interval starts at 0
+    assert int(stats.failure_count) == 0 and float(stats.failure_rate_ci_low) == 0.0
+    assert float(stats.failure_rate_ci_high) == pytest.approx(1.0 - 0.025 ** (1.0 / 99), abs=1e-5)
