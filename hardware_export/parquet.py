@@ -1,0 +1,140 @@
+"""Parquet files for a repaired policy (one row) and a failure set (one row per failure).
+
+Vectors are fixed-size float32 lists, one column per named block plus the flat vector; the
+schema metadata records the task, the block layout and provenance so a reader can check every
+length. Files are written atomically; readers reject anything that does not match.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any, Mapping, Sequence
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
+
+from hardware_export.atomic import atomic_path
+
+SCHEMA_VERSION = "1"
+_KIND_KEY = b"radium.kind"
+
+
+class BundleError(ValueError):
+    """A bundle file that is missing, malformed or inconsistent with its own metadata."""
+
+
+def _blocks_json(blocks: Sequence[Any]) -> str:
+    return json.dumps([{"name": b.name, "start": b.start, "size": b.size, "unit": b.unit,
+                        "description": b.description} for b in blocks])
+
+
+def _vector_column(values: np.ndarray, size: int) -> pa.FixedSizeListArray:
+    flat = pa.array(np.ascontiguousarray(values, dtype=np.float32).reshape(-1), pa.float32())
+    return pa.FixedSizeListArray.from_arrays(flat, size)
+
+
+def _metadata(kind: str, vector: str, blocks, provenance: Mapping[str, Any]) -> dict[bytes, bytes]:
+    meta = {_KIND_KEY: kind.encode(), b"radium.schema_version": SCHEMA_VERSION.encode(),
+            b"radium.vector": vector.encode(), b"radium.blocks": _blocks_json(blocks).encode(),
+            b"radium.dim": str(sum(b.size for b in blocks)).encode()}
+    for key, value in provenance.items():
+        meta[f"radium.{key}".encode()] = (value if isinstance(value, str)
+                                          else json.dumps(value, default=str)).encode()
+    return meta
+
+
+def _table(vector: str, values: np.ndarray, blocks, extra: Mapping[str, pa.Array],
+           meta: dict[bytes, bytes]) -> pa.Table:
+    dim = sum(b.size for b in blocks)
+    if values.ndim != 2 or values.shape[1] != dim:
+        raise BundleError(f"{vector}: expected shape (rows, {dim}), got {values.shape}")
+    if not np.all(np.isfinite(values)):
+        raise BundleError(f"{vector}: refusing to write non-finite values")
+    columns = dict(extra)
+    columns[vector] = _vector_column(values, dim)
+    for b in blocks:
+        columns[f"{vector}.{b.name}"] = _vector_column(values[:, b.start:b.stop], b.size)
+    table = pa.table(columns)
+    fields = [pa.field(f.name, f.type, nullable=False) for f in table.schema]
+    return table.cast(pa.schema(fields, metadata=meta))
+
+
+def _write(table: pa.Table, path: str | Path) -> Path:
+    path = Path(path)
+    with atomic_path(path) as tmp:
+        pq.write_table(table, tmp, compression="zstd")
+    return path
+
+
+def write_policy(path: str | Path, theta: np.ndarray, blocks, provenance: Mapping[str, Any]) -> Path:
+    """One row: the flat theta and one column per named block."""
+    theta = np.asarray(theta, np.float32).reshape(1, -1)
+    meta = _metadata("policy", "theta", blocks, provenance)
+    return _write(_table("theta", theta, blocks, {}, meta), path)
+
+
+def write_failure_set(path: str | Path, phis: np.ndarray, costs: np.ndarray,
+                      logdensity: np.ndarray, failure_level: float, blocks,
+                      provenance: Mapping[str, Any]) -> Path:
+    """One row per failure: chain, phi (flat and per block), cost J, log-density, is_failure."""
+    phis = np.asarray(phis, np.float32)
+    n = phis.shape[0]
+    costs = np.asarray(costs, np.float32).reshape(n)
+    logdensity = np.asarray(logdensity, np.float32).reshape(n)
+    extra = {"chain": pa.array(np.arange(n, dtype=np.int32)),
+             "cost": pa.array(costs), "logdensity": pa.array(logdensity),
+             "is_failure": pa.array(costs > failure_level)}
+    meta = _metadata("failure_set", "phi", blocks,
+                     {"failure_level": float(failure_level), **provenance})
+    return _write(_table("phi", phis, blocks, extra, meta), path)
+
+
+def _read(path: str | Path, kind: str) -> tuple[pa.Table, dict[str, str], np.ndarray]:
+    path = Path(path)
+    if not path.exists():
+        raise BundleError(f"{path}: no such file")
+    try:
+        table = pq.read_table(path)
+    except (pa.ArrowInvalid, OSError) as err:
+        raise BundleError(f"{path}: not a readable Parquet file ({err})") from None
+    meta = {k.decode(): v.decode() for k, v in (table.schema.metadata or {}).items()}
+    if meta.get("radium.kind") != kind:
+        raise BundleError(f"{path}: radium.kind is {meta.get('radium.kind')!r}, expected {kind!r}")
+    if meta.get("radium.schema_version") != SCHEMA_VERSION:
+        raise BundleError(f"{path}: radium.schema_version is {meta.get('radium.schema_version')!r}; "
+                          f"this reader understands {SCHEMA_VERSION!r}")
+    vector, dim = meta["radium.vector"], int(meta["radium.dim"])
+    column = table.column(vector)
+    if column.null_count:
+        raise BundleError(f"{path}: column {vector} has nulls")
+    if not pa.types.is_fixed_size_list(column.type) or column.type.list_size != dim:
+        raise BundleError(f"{path}: column {vector} must be fixed_size_list<float>[{dim}], "
+                          f"got {column.type}")
+    values = np.asarray(column.combine_chunks().flatten(), np.float32).reshape(-1, dim)
+    for block in json.loads(meta["radium.blocks"]):
+        sub = table.column(f"{vector}.{block['name']}")
+        sub_values = np.asarray(sub.combine_chunks().flatten(), np.float32).reshape(-1, block["size"])
+        if not np.array_equal(sub_values, values[:, block["start"]:block["start"] + block["size"]]):
+            raise BundleError(f"{path}: block column {vector}.{block['name']} disagrees with {vector}")
+    return table, meta, values
+
+
+def read_policy(path: str | Path) -> tuple[np.ndarray, dict[str, str]]:
+    """(theta: (dim,), metadata) from a policy file, after checking it against its schema."""
+    _, meta, values = _read(path, "policy")
+    if values.shape[0] != 1:
+        raise BundleError(f"{path}: a policy file holds one row, found {values.shape[0]}")
+    return values[0], meta
+
+
+def read_failure_set(path: str | Path) -> tuple[dict[str, np.ndarray], dict[str, str]]:
+    """({'phi': (n, dim), 'cost': (n,), 'logdensity': (n,), 'is_failure': (n,), 'chain': (n,)}, metadata)."""
+    table, meta, values = _read(path, "failure_set")
+    out = {"phi": values}
+    for name in ("chain", "cost", "logdensity", "is_failure"):
+        if name not in table.column_names:
+            raise BundleError(f"{path}: missing column {name}")
+        out[name] = table.column(name).to_numpy()
+    return out, meta

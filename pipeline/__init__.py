@@ -1,0 +1,1 @@
+"""Orchestration: typed config, the coordinator, executors, MLflow tracking, run outputs, the CLI."""

@@ -1,0 +1,69 @@
+"""Command line: `python -m pipeline experiment TASK [--method M] [--seed S] [key=value ...]`.
+
+Bad input (unknown task, field, type or value) exits with status 2 and a message naming the
+field and what is allowed, before any work starts.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+from pipeline.config import EXECUTOR_NAMES, METHOD_NAMES, ConfigError, load_config
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="python -m pipeline",
+                                     description="Predict and repair failures with RADIUM.")
+    sub = parser.add_subparsers(dest="command", required=True)
+    exp = sub.add_parser("experiment", help="run one experiment (conf/<task>.yaml + overrides)")
+    exp.add_argument("task", help="task name, e.g. power57")
+    exp.add_argument("overrides", nargs="*", metavar="key=value",
+                     help="config overrides, e.g. rounds=5 repair.step_size=1e-5")
+    exp.add_argument("--method", choices=METHOD_NAMES, help="r1 (RADIUM, MALA), r0 (RMH), "
+                     "gd_a, gd_r, l2c; default from the config")
+    exp.add_argument("--seed", type=int, help="random seed (default from the config)")
+    exp.add_argument("--executor", choices=EXECUTOR_NAMES, help="where chains run")
+    exp.add_argument("--config", help="a YAML file instead of conf/<task>.yaml")
+    exp.add_argument("--no-tracking", action="store_true", help="do not log to MLflow")
+    exp.add_argument("--no-progress", action="store_true", help="no per-round progress display")
+    exp.add_argument("--print-config", action="store_true",
+                     help="print the validated config and exit")
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    overrides = list(args.overrides)
+    if args.method is not None:
+        overrides.append(f"method={args.method}")
+    if args.seed is not None:
+        overrides.append(f"seed={args.seed}")
+    if args.executor is not None:
+        overrides.append(f"executor={args.executor}")
+    if args.no_tracking:
+        overrides.append("tracking.enabled=false")
+    if args.no_progress:
+        overrides.append("output.progress=false")
+    try:
+        config = load_config(args.task, overrides, path=args.config)
+    except ConfigError as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    if args.print_config:
+        import yaml
+
+        print(yaml.safe_dump(config.to_dict(), sort_keys=False))
+        return 0
+    from pipeline.coordinator import run_experiment
+
+    try:
+        run_experiment(config)
+    except KeyboardInterrupt:
+        print("interrupted", file=sys.stderr)
+        return 130
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

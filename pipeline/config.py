@@ -1,0 +1,280 @@
+"""Typed experiment configuration: YAML in conf/, `key=value` overrides, validation at load.
+
+Every field is declared here with its type and allowed values; an unknown key, a wrong type
+or an impossible value raises ConfigError naming the field before any work starts.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import typing
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Literal, Optional
+
+import yaml
+
+CONF_DIR = Path(__file__).resolve().parent.parent / "conf"
+
+from radium_core.methods import METHODS
+
+METHOD_NAMES = tuple(METHODS)
+QUENCHING_METHODS = tuple(name for name, m in METHODS.items() if m.quench)
+EXECUTOR_NAMES = ("local",)
+
+
+class ConfigError(ValueError):
+    """A configuration problem, naming the field and what is allowed."""
+
+
+@dataclass(frozen=True)
+class SamplerConfig:
+    """Step settings of one population's chains (repair = theta, predict = phi)."""
+
+    step_size: float = 1e-3
+    grad_clip: float = math.inf  # clip the gradient norm at grad_clip * |noise|
+    potential_scale: float = 1.0  # L in -L * elu(...)
+
+    def validate(self, prefix: str) -> None:
+        _positive(f"{prefix}.step_size", self.step_size)
+        _positive(f"{prefix}.grad_clip", self.grad_clip)
+        _positive(f"{prefix}.potential_scale", self.potential_scale)
+
+
+@dataclass(frozen=True)
+class L2CConfig:
+    """REINFORCE settings of the L2C baseline."""
+
+    perturbation_stddev: float = 0.1
+    baseline_update_rate: float = 0.5
+
+    def validate(self, prefix: str) -> None:
+        _positive(f"{prefix}.perturbation_stddev", self.perturbation_stddev)
+        if not 0.0 < self.baseline_update_rate <= 1.0:
+            raise ConfigError(f"{prefix}.baseline_update_rate must be in (0, 1], "
+                              f"got {self.baseline_update_rate!r}")
+
+
+@dataclass(frozen=True)
+class EvaluationConfig:
+    test_set_size: int = 1000  # i.i.d. prior samples of phi
+    test_every: int = 1  # evaluate the current best policy every k rounds (and the last)
+
+    def validate(self, prefix: str) -> None:
+        _positive(f"{prefix}.test_set_size", self.test_set_size)
+        _positive(f"{prefix}.test_every", self.test_every)
+
+
+@dataclass(frozen=True)
+class TrackingConfig:
+    enabled: bool = True
+    uri: Optional[str] = None  # default: sqlite:///<project dir>/mlflow.db
+    experiment: Optional[str] = None  # default: radium-<task>
+
+    def validate(self, prefix: str) -> None:
+        pass
+
+
+@dataclass(frozen=True)
+class OutputConfig:
+    runs_dir: str = "runs"  # relative paths are taken from the project dir
+    progress: bool = True  # a per-round progress display on the terminal
+
+    def validate(self, prefix: str) -> None:
+        if not self.runs_dir:
+            raise ConfigError(f"{prefix}.runs_dir must be a non-empty path")
+
+
+@dataclass(frozen=True)
+class ExperimentConfig:
+    """One RADIUM run: the task, the method, the loop sizes and the per-population samplers."""
+
+    task: str
+    method: str = "r1"
+    seed: int = 0
+    executor: str = "local"
+    rounds: int = 50  # N
+    steps_per_round: int = 10  # K
+    chains: int = 10  # n per population
+    quench_rounds: int = 0  # n_q: last rounds without noise (methods that quench)
+    quench_dps_only: bool = True  # quench only the repair chains
+    tempering_alpha: Optional[float] = 5.0  # tau_i = 1 - exp(-alpha i / N); null = no tempering
+    repair: SamplerConfig = field(default_factory=SamplerConfig)
+    predict: SamplerConfig = field(default_factory=SamplerConfig)
+    l2c: L2CConfig = field(default_factory=L2CConfig)
+    evaluation: EvaluationConfig = field(default_factory=EvaluationConfig)
+    tracking: TrackingConfig = field(default_factory=TrackingConfig)
+    output: OutputConfig = field(default_factory=OutputConfig)
+
+    def validate(self) -> "ExperimentConfig":
+        from envs.registry import TASK_NAMES
+
+        if self.task not in TASK_NAMES:
+            raise ConfigError(f"task must be one of {', '.join(TASK_NAMES)}; got {self.task!r}")
+        if self.method not in METHOD_NAMES:
+            raise ConfigError(f"method must be one of {', '.join(METHOD_NAMES)}; got {self.method!r}")
+        if self.executor not in EXECUTOR_NAMES:
+            raise ConfigError(f"executor must be one of {', '.join(EXECUTOR_NAMES)}; "
+                              f"got {self.executor!r}")
+        if self.seed < 0:
+            raise ConfigError(f"seed must be >= 0, got {self.seed}")
+        for name in ("rounds", "steps_per_round", "chains"):
+            _positive(name, getattr(self, name))
+        if self.quench_rounds < 0:
+            raise ConfigError(f"quench_rounds must be >= 0, got {self.quench_rounds}")
+        if self.method in QUENCHING_METHODS and self.quench_rounds > self.rounds:
+            raise ConfigError(f"quench_rounds must be between 0 and rounds={self.rounds} for method "
+                              f"{self.method} (it quenches), got {self.quench_rounds}; e.g. "
+                              f"rounds={self.rounds} quench_rounds={self.rounds // 2}")
+        if self.tempering_alpha is not None:
+            _positive("tempering_alpha", self.tempering_alpha)
+        for name in ("repair", "predict", "l2c", "evaluation", "tracking", "output"):
+            getattr(self, name).validate(name)
+        return self
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+    def flat_params(self) -> dict[str, Any]:
+        """Dotted `section.field` -> value, for MLflow params."""
+        out: dict[str, Any] = {}
+
+        def walk(prefix, value):
+            if isinstance(value, dict):
+                for k, v in value.items():
+                    walk(f"{prefix}.{k}" if prefix else k, v)
+            else:
+                out[prefix] = value
+
+        walk("", self.to_dict())
+        return out
+
+
+def _positive(name: str, value) -> None:
+    if not (isinstance(value, (int, float)) and value > 0):
+        raise ConfigError(f"{name} must be > 0, got {value!r}")
+
+
+def _type_name(tp) -> str:
+    return getattr(tp, "__name__", str(tp)).replace("typing.", "")
+
+
+def _coerce(path: str, value: Any, tp: Any) -> Any:
+    """Check `value` against annotation `tp` (after YAML parsing); ints widen to floats."""
+    origin = typing.get_origin(tp)
+    if origin is typing.Union:  # Optional[X]
+        args = [a for a in typing.get_args(tp) if a is not type(None)]
+        if value is None:
+            return None
+        return _coerce(path, value, args[0])
+    if dataclasses.is_dataclass(tp):
+        if not isinstance(value, dict):
+            raise ConfigError(f"{path} must be a mapping with keys "
+                              f"{', '.join(f.name for f in dataclasses.fields(tp))}; got {value!r}")
+        return _build(tp, value, path + ".")
+    if tp is bool:
+        if not isinstance(value, bool):
+            raise ConfigError(f"{path} must be true or false, got {value!r}")
+        return value
+    if tp is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ConfigError(f"{path} must be an integer, got {value!r}")
+        return value
+    if tp is float:
+        if isinstance(value, str):  # YAML 1.1 reads "1e-5" (no dot) as a string
+            try:
+                value = float(value)
+            except ValueError:
+                raise ConfigError(f"{path} must be a number, got {value!r}") from None
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise ConfigError(f"{path} must be a number, got {value!r}")
+        value = float(value)
+        if math.isnan(value):
+            raise ConfigError(f"{path} must be a number, got NaN")
+        return value
+    if tp is str:
+        if not isinstance(value, str):
+            raise ConfigError(f"{path} must be a string, got {value!r}")
+        return value
+    if origin is Literal:
+        if value not in typing.get_args(tp):
+            raise ConfigError(f"{path} must be one of {typing.get_args(tp)}, got {value!r}")
+        return value
+    raise ConfigError(f"{path}: unsupported type {_type_name(tp)}")  # pragma: no cover
+
+
+def _build(cls, data: dict[str, Any], prefix: str = ""):
+    hints = typing.get_type_hints(cls)
+    names = {f.name for f in dataclasses.fields(cls)}
+    unknown = sorted(set(data) - names)
+    if unknown:
+        raise ConfigError(f"unknown config key{'s' if len(unknown) > 1 else ''} "
+                          f"{', '.join(prefix + u for u in unknown)}; allowed keys"
+                          f"{' in ' + prefix.rstrip('.') if prefix else ''}: {', '.join(sorted(names))}")
+    kwargs = {k: _coerce(prefix + k, v, hints[k]) for k, v in data.items()}
+    try:
+        return cls(**kwargs)
+    except TypeError as err:  # a required field is missing
+        raise ConfigError(f"{prefix or 'config'}: {err}") from None
+
+
+def parse_override(text: str) -> tuple[str, Any]:
+    """`a.b=value` -> ("a.b", yaml-parsed value)."""
+    if "=" not in text:
+        raise ConfigError(f"override {text!r} must look like key=value (e.g. rounds=5)")
+    key, raw = text.split("=", 1)
+    key = key.strip()
+    if not key:
+        raise ConfigError(f"override {text!r} has an empty key")
+    try:
+        value = yaml.safe_load(raw) if raw.strip() else None
+    except yaml.YAMLError as err:
+        raise ConfigError(f"override {key}: cannot parse value {raw!r}: {err}") from None
+    return key, value
+
+
+def _set_dotted(data: dict[str, Any], key: str, value: Any) -> None:
+    parts = key.split(".")
+    node = data
+    for part in parts[:-1]:
+        child = node.setdefault(part, {})
+        if not isinstance(child, dict):
+            raise ConfigError(f"override {key}: {part} is not a section")
+        node = child
+    node[parts[-1]] = value
+
+
+def config_path(task: str) -> Path:
+    return CONF_DIR / f"{task}.yaml"
+
+
+def load_config(task: str, overrides: list[str] | tuple[str, ...] = (),
+                path: str | Path | None = None) -> ExperimentConfig:
+    """Read conf/<task>.yaml (or `path`), apply `key=value` overrides, type-check and validate."""
+    from envs.registry import TASK_NAMES
+
+    file = Path(path) if path is not None else config_path(task)
+    if not file.exists():
+        known = sorted(p.stem for p in CONF_DIR.glob("*.yaml"))
+        if path is None and task not in TASK_NAMES:
+            raise ConfigError(f"unknown task {task!r}; known tasks: {', '.join(TASK_NAMES)}")
+        raise ConfigError(f"no config file {file}; configs in {CONF_DIR}: {', '.join(known)}")
+    try:
+        data = yaml.safe_load(file.read_text()) or {}
+    except yaml.YAMLError as err:
+        raise ConfigError(f"{file}: not valid YAML: {err}") from None
+    if not isinstance(data, dict):
+        raise ConfigError(f"{file}: the top level must be a mapping")
+    data.setdefault("task", task)
+    if data["task"] != task and path is None:
+        raise ConfigError(f"{file}: task is {data['task']!r} but the file is for {task!r}")
+    for text in overrides:
+        key, value = parse_override(text)
+        _set_dotted(data, key, value)
+    return _build(ExperimentConfig, data).validate()
+
+
+def config_from_dict(data: dict[str, Any]) -> ExperimentConfig:
+    """Rebuild (and re-validate) a config, e.g. from a run's summary.json."""
+    return _build(ExperimentConfig, dict(data)).validate()

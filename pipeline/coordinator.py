@@ -1,0 +1,241 @@
+"""The coordinator: runs the RADIUM rounds through an executor, evaluates, logs and writes the run.
+
+Per round it computes tau and the quench flags, asks the executor to repair (against the current
+failures) and then predict (against the new policies), tests the current best policy, and logs.
+It is the only writer of MLflow and of the run folder.
+"""
+
+from __future__ import annotations
+
+import functools
+import secrets
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from pipeline.config import ExperimentConfig
+from pipeline.runtime import configure_jax, project_dir
+
+
+class SimulationError(RuntimeError):
+    """A task produced a non-finite value where the task contract promises a finite one."""
+
+
+@dataclass
+class RunResult:
+    run_id: str
+    run_dir: Path
+    summary: dict[str, Any]
+    final_theta: np.ndarray  # (theta_dim,)
+    final_phis: np.ndarray  # (chains, phi_dim)
+
+
+def new_run_id() -> str:
+    return f"{time.strftime('%Y%m%d-%H%M%S')}-{secrets.token_hex(3)}"
+
+
+def round_settings(config: ExperimentConfig):
+    from radium_core.rounds import RoundSettings
+
+    def make(section):
+        return RoundSettings(steps_per_round=config.steps_per_round, step_size=section.step_size,
+                             grad_clip=section.grad_clip, potential_scale=section.potential_scale,
+                             perturbation_stddev=config.l2c.perturbation_stddev,
+                             baseline_update_rate=config.l2c.baseline_update_rate)
+
+    return {"repair": make(config.repair), "predict": make(config.predict)}
+
+
+def metrics_dict(stats) -> dict[str, Any]:
+    """The summary.json form of radium_core.evaluation.CostStatistics."""
+    return {"failure_rate": float(stats.failure_rate),
+            "failure_rate_ci": [float(stats.failure_rate_ci_low), float(stats.failure_rate_ci_high)],
+            "failure_count": int(stats.failure_count),
+            "mean_cost": float(stats.mean_cost), "p99_cost": float(stats.p99_cost),
+            "max_cost": float(stats.max_cost), "min_cost": float(stats.min_cost),
+            "std_cost": float(stats.std_cost)}
+
+
+def _prefixed(prefix: str, m: dict[str, Any]) -> dict[str, float]:
+    out = {}
+    for k, v in m.items():
+        if k == "failure_rate_ci":
+            out[f"{prefix}/failure_rate_ci_low"], out[f"{prefix}/failure_rate_ci_high"] = v
+        else:
+            out[f"{prefix}/{k}"] = v
+    return out
+
+
+@functools.lru_cache(maxsize=16)
+def _policy_costs_fn(task_name: str):
+    import jax
+    import jax.numpy as jnp
+
+    from envs import make_task
+
+    task = make_task(task_name)
+
+    def costs(theta, phis):
+        return task.cost_batch(jnp.broadcast_to(theta, (phis.shape[0], theta.shape[-1])), phis)
+
+    return jax.jit(costs)
+
+
+@functools.lru_cache(maxsize=1)
+def _jitted_cost_statistics():
+    import jax
+
+    from radium_core.evaluation import cost_statistics
+
+    return jax.jit(cost_statistics, static_argnums=1)
+
+
+def cost_statistics(costs: np.ndarray, failure_level: float):
+    """radium_core.evaluation.cost_statistics, jitted once per process (host numpy scalars out)."""
+    import jax
+
+    return jax.device_get(_jitted_cost_statistics()(np.asarray(costs, np.float32), float(failure_level)))
+
+
+class PolicyEvaluator:
+    """Jitted J(theta, phi_j) for one policy against a set of phis (the test set, the failures);
+    compiled once per task and process."""
+
+    def __init__(self, task):
+        self._costs = _policy_costs_fn(task.name)
+
+    def costs(self, theta: np.ndarray, phis: np.ndarray) -> np.ndarray:
+        return np.asarray(self._costs(np.asarray(theta, np.float32), np.asarray(phis, np.float32)))
+
+
+def _check_finite(task_name: str, what: str, values: np.ndarray, round_index: int) -> None:
+    bad = ~np.isfinite(values)
+    if bad.any():
+        idx = np.flatnonzero(bad)[:5].tolist()
+        raise SimulationError(f"task {task_name}: non-finite {what} at round {round_index} "
+                              f"(entries {idx}); the task's cost and priors must stay finite")
+
+
+def run_experiment(config: ExperimentConfig, run_id: str | None = None, console=None) -> RunResult:
+    """Run one experiment end to end and write runs/<task>/<run_id>/."""
+    wall_start = time.perf_counter()
+    configure_jax()
+    from rich.console import Console
+
+    from envs import make_task
+    from pipeline.executor import make_executor
+    from pipeline.outputs import write_run_outputs
+    from pipeline.progress import RoundDisplay, print_summary
+    from pipeline.tracking import make_tracker
+    from radium_core.keys import init_keys
+    from radium_core.methods import get_method
+    from radium_core.rounds import round_schedule
+
+    console = console or Console(stderr=True)
+    task = make_task(config.task)
+    method = get_method(config.method)._replace(quench_dps_only=config.quench_dps_only)
+    run_id = run_id or new_run_id()
+    runs_dir = Path(config.output.runs_dir)
+    run_dir = (runs_dir if runs_dir.is_absolute() else project_dir() / runs_dir) / config.task / run_id
+
+    keys = init_keys(config.seed)
+    thetas = np.asarray(task.init_theta(keys.init_theta, config.chains), np.float32)
+    phis = np.asarray(task.sample_phi(keys.init_phi, config.chains), np.float32)
+    test_phis = np.asarray(task.sample_phi(keys.test_set, config.evaluation.test_set_size), np.float32)
+
+    experiment = config.tracking.experiment or f"radium-{config.task}"
+    tracker = make_tracker(config.tracking.enabled, config.tracking.uri, experiment, run_id,
+                           tags={"task": config.task, "method": config.method,
+                                 "seed": str(config.seed), "radium.run_id": run_id,
+                                 "executor": config.executor})
+    tracker.log_params({**config.flat_params(), "task.theta_dim": task.theta_dim,
+                        "task.phi_dim": task.phi_dim, "task.failure_level": task.failure_level,
+                        **{f"method.{k}": v for k, v in method._asdict().items()},
+                        "sample_budget": config.rounds * config.steps_per_round * config.chains})
+    evaluator = PolicyEvaluator(task)
+    executor = make_executor(config.executor, task, method, round_settings(config), config.seed)
+    status = "FAILED"
+    try:
+        executor.set_populations(thetas, phis)
+        initial_costs = evaluator.costs(thetas[0], test_phis)
+        _check_finite(task.name, "test-set cost of the initial policy", initial_costs, 0)
+        initial = metrics_dict(cost_statistics(initial_costs, task.failure_level))
+        tracker.log_metrics(_prefixed("test", initial), step=0)
+
+        theta_logdensity = np.full(config.chains, -np.inf, np.float32)
+        phi_logdensity = np.full(config.chains, -np.inf, np.float32)
+        best = 0
+        history: list[dict[str, float]] = []
+        repaired = initial
+        with RoundDisplay(config.rounds, f"{config.task}/{config.method}",
+                          enabled=config.output.progress, console=console) as display:
+            for i in range(1, config.rounds + 1):
+                round_start = time.perf_counter()
+                schedule = round_schedule(method, i, config.rounds, config.quench_rounds,
+                                          config.tempering_alpha)
+                tau = float(schedule.tau)
+                repair_noise, predict_noise = (bool(schedule.repair_stochastic),
+                                               bool(schedule.predict_stochastic))
+                m: dict[str, float] = {"tau": tau, "repair/noise": float(repair_noise),
+                                       "predict/noise": float(predict_noise)}
+                if method.repair:
+                    res = executor.advance("repair", i, tau, repair_noise, phis)
+                    _check_finite(task.name, "repair log-density", res.logdensity, i)
+                    thetas, theta_logdensity = res.positions, res.logdensity
+                    m.update(_population_metrics("repair", res))
+                if method.predict:
+                    res = executor.advance("predict", i, tau, predict_noise, thetas)
+                    _check_finite(task.name, "failure log-density", res.logdensity, i)
+                    phis, phi_logdensity = res.positions, res.logdensity
+                    m.update(_population_metrics("predict", res))
+                best = int(np.argmax(theta_logdensity)) if method.repair else 0
+                eval_start = time.perf_counter()
+                predicted_costs = evaluator.costs(thetas[best], phis)
+                m.update(_prefixed("predicted", metrics_dict(
+                    cost_statistics(predicted_costs, task.failure_level))))
+                if i % config.evaluation.test_every == 0 or i == config.rounds:
+                    test_costs = evaluator.costs(thetas[best], test_phis)
+                    _check_finite(task.name, "test-set cost", test_costs, i)
+                    repaired = metrics_dict(cost_statistics(test_costs, task.failure_level))
+                    m.update(_prefixed("test", repaired))
+                m["best_chain"] = best
+                m["time/evaluation_seconds"] = time.perf_counter() - eval_start
+                m["time/round_seconds"] = time.perf_counter() - round_start
+                tracker.log_metrics(m, step=i)
+                history.append({"round": i, **m})
+                display.round_done(i, m)
+
+        final_theta = thetas[best]
+        failure_costs = evaluator.costs(final_theta, phis)
+        wall = time.perf_counter() - wall_start
+        summary = write_run_outputs(
+            run_dir=run_dir, run_id=run_id, config=config, task=task, method=method,
+            initial=initial, repaired=repaired, final_theta=final_theta, best_chain=best,
+            phis=phis, phi_logdensity=phi_logdensity, failure_costs=failure_costs,
+            history=history, wall_time=wall, tracker=tracker, experiment=experiment)
+        tracker.log_metrics({**_prefixed("final/initial", initial),
+                             **_prefixed("final/repaired", repaired),
+                             "final/wall_time_seconds": wall,
+                             "final/predicted_failures": float((failure_costs > task.failure_level).sum())})
+        tracker.log_artifacts(run_dir)
+        status = "FINISHED"
+        print_summary(console, summary)
+        return RunResult(run_id, run_dir, summary, final_theta, phis)
+    except KeyboardInterrupt:
+        status = "KILLED"
+        raise
+    finally:
+        executor.close()
+        tracker.end(status)
+
+
+def _population_metrics(prefix: str, res) -> dict[str, float]:
+    return {f"{prefix}/acceptance_rate": float(np.mean(res.acceptance_rate)),
+            f"{prefix}/mean_logdensity": float(np.mean(res.logdensity)),
+            f"{prefix}/max_logdensity": float(np.max(res.logdensity)),
+            f"{prefix}/grad_norm": float(np.mean(res.grad_norm)),
+            f"{prefix}/nan_count": float(np.sum(res.nan_count)),
+            f"time/{prefix}_compute_seconds": res.compute_seconds}

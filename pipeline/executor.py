@@ -1,0 +1,110 @@
+"""The executor seam: who runs the chains. The coordinator only talks to this interface.
+
+An executor holds both populations' chains and advances one population per call; what goes in
+and comes out are small numpy arrays, so a distributed executor (Ray actors holding chain
+subsets) slots in behind the same four methods without touching radium_core.
+"""
+
+from __future__ import annotations
+
+import functools
+import time
+from dataclasses import dataclass
+from typing import Protocol
+
+import numpy as np
+
+from radium_core import keys as chain_keys
+from radium_core.methods import Method
+from radium_core.rounds import RoundSettings, make_population_update
+
+POPULATIONS = {"repair": chain_keys.REPAIR, "predict": chain_keys.PREDICT}
+
+
+@dataclass
+class PopulationResult:
+    """One population's chains after a round (arrays over chains)."""
+
+    positions: np.ndarray  # (chains, dim)
+    logdensity: np.ndarray  # (chains,)
+    acceptance_rate: np.ndarray  # (chains,)
+    nan_count: np.ndarray  # (chains,)
+    grad_norm: np.ndarray  # (chains,)
+    compute_seconds: float = 0.0
+
+
+class ChainExecutor(Protocol):
+    def set_populations(self, thetas: np.ndarray, phis: np.ndarray) -> None:
+        """Place (or re-seed) all chains at these positions."""
+
+    def advance(self, population: str, round_index: int, tau: float, stochastic: bool,
+                others: np.ndarray) -> PopulationResult:
+        """Run one round (K steps) of `population` ('repair' | 'predict') against `others`."""
+
+    def close(self) -> None:
+        ...
+
+
+@functools.lru_cache(maxsize=32)
+def _jitted_update(task_name: str, method: Method, settings: RoundSettings, population: int):
+    import jax
+
+    from envs import make_task
+
+    return jax.jit(make_population_update(make_task(task_name), method, settings, population))
+
+
+def jitted_population_update(problem, method: Method, settings: RoundSettings, population: int):
+    """jax.jit(make_population_update(...)), shared by every run in this process for a registered task
+    (so repeated runs, e.g. tests or sweeps, trace and compile once)."""
+    from envs import make_task
+    from envs.registry import TASK_NAMES
+
+    if getattr(problem, "name", None) in TASK_NAMES and make_task(problem.name) is problem:
+        return _jitted_update(problem.name, method, settings, population)
+    import jax
+
+    return jax.jit(make_population_update(problem, method, settings, population))
+
+
+class LocalExecutor:
+    """All chains of each population vectorised in this process, one jitted K-step update each."""
+
+    def __init__(self, problem, method: Method, settings: dict[str, RoundSettings], seed: int):
+        self._seed = seed
+        self._updates = {name: jitted_population_update(problem, method, settings[name], pop_id)
+                         for name, pop_id in POPULATIONS.items()}
+        self._positions: dict[str, np.ndarray] = {}
+
+    def set_populations(self, thetas: np.ndarray, phis: np.ndarray) -> None:
+        self._positions = {"repair": np.asarray(thetas, np.float32),
+                           "predict": np.asarray(phis, np.float32)}
+
+    def advance(self, population: str, round_index: int, tau: float, stochastic: bool,
+                others: np.ndarray) -> PopulationResult:
+        import jax
+
+        positions = self._positions[population]
+        keys = chain_keys.chain_round_keys(self._seed, POPULATIONS[population],
+                                           np.arange(positions.shape[0]), round_index)
+        start = time.perf_counter()
+        new_positions, logdensity, info = self._updates[population](
+            keys, positions, np.asarray(others, np.float32), np.float32(tau), np.bool_(stochastic))
+        new_positions, logdensity, info = jax.device_get((new_positions, logdensity, info))
+        elapsed = time.perf_counter() - start
+        self._positions[population] = np.asarray(new_positions)
+        return PopulationResult(
+            positions=np.asarray(new_positions), logdensity=np.asarray(logdensity),
+            acceptance_rate=np.asarray(info.acceptance_rate),
+            nan_count=np.asarray(info.nan_count), grad_norm=np.asarray(info.grad_norm),
+            compute_seconds=elapsed)
+
+    def close(self) -> None:
+        self._updates.clear()
+
+
+def make_executor(name: str, problem, method: Method, settings: dict[str, RoundSettings],
+                  seed: int) -> ChainExecutor:
+    if name == "local":
+        return LocalExecutor(problem, method, settings, seed)
+    raise ValueError(f"executor must be one of: local; got {name!r}")

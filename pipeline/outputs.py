@@ -1,0 +1,85 @@
+"""The run folder runs/<task>/<run_id>/: summary.json, policy.parquet, failures.parquet, rounds.csv.
+
+Every file is written to a temporary sibling and renamed, and summary.json goes last, so a
+folder with a summary is a complete run.
+"""
+
+from __future__ import annotations
+
+import importlib.metadata
+import platform
+import subprocess
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from hardware_export.atomic import atomic_path, write_json
+from hardware_export.parquet import write_failure_set, write_policy
+
+DEPENDENCIES = ("radium-pipeline", "jax", "jaxlib", "optax", "numpy", "ray", "mlflow", "pandas",
+                "pyarrow", "pyyaml", "rich", "scipy", "pypower")
+
+
+def versions() -> dict[str, str]:
+    out = {"python": platform.python_version()}
+    for name in DEPENDENCIES:
+        try:
+            out[name] = importlib.metadata.version(name)
+        except importlib.metadata.PackageNotFoundError:
+            out[name] = "not installed"
+    return out
+
+
+def git_revision() -> str | None:
+    try:
+        root = Path(__file__).resolve().parent.parent
+        sha = subprocess.run(["git", "rev-parse", "HEAD"], cwd=root, capture_output=True,
+                             text=True, timeout=5)
+        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=root,
+                               capture_output=True, text=True, timeout=5)
+        if sha.returncode:
+            return None
+        return sha.stdout.strip() + ("-dirty" if dirty.stdout.strip() else "")
+    except (OSError, subprocess.SubprocessError):
+        return None
+
+
+def _mean_pairwise_distance(x: np.ndarray) -> float:
+    if x.shape[0] < 2:
+        return 0.0
+    d = np.sqrt(((x[:, None, :] - x[None, :, :]) ** 2).sum(-1))
+    return float(d[np.triu_indices(x.shape[0], 1)].mean())
+
+
+def write_run_outputs(*, run_dir: Path, run_id: str, config, task, method, initial, repaired,
+                      final_theta, best_chain, phis, phi_logdensity, failure_costs, history,
+                      wall_time, tracker, experiment) -> dict[str, Any]:
+    import pandas as pd
+
+    run_dir.mkdir(parents=True, exist_ok=True)
+    provenance = {"task": task.name, "run_id": run_id, "method": config.method,
+                  "seed": config.seed, "git": git_revision() or "unknown"}
+    write_policy(run_dir / "policy.parquet", final_theta, task.theta_blocks,
+                 {**provenance, "chain": best_chain, "test_metrics": repaired})
+    write_failure_set(run_dir / "failures.parquet", phis, failure_costs, phi_logdensity,
+                      task.failure_level, task.phi_blocks, provenance)
+    with atomic_path(run_dir / "rounds.csv") as tmp:
+        pd.DataFrame(history).to_csv(tmp, index=False)
+    summary = {
+        "run_id": run_id, "task": task.name, "method": config.method, "seed": config.seed,
+        "executor": config.executor, "failure_level": task.failure_level,
+        "wall_time_seconds": wall_time, "run_dir": str(run_dir),
+        "initial": initial, "repaired": repaired, "final_policy_chain": best_chain,
+        "failure_set": {"size": int(phis.shape[0]),
+                        "failures": int((failure_costs > task.failure_level).sum()),
+                        "mean_cost": float(np.mean(failure_costs)),
+                        "mean_pairwise_distance": _mean_pairwise_distance(phis)},
+        "config": config.to_dict(), "method_flags": method._asdict(),
+        "mlflow": {"tracking_uri": getattr(tracker, "uri", None), "experiment": experiment,
+                   "experiment_id": tracker.experiment_id, "run_id": tracker.run_id},
+        "versions": versions(), "git": provenance["git"],
+        "files": ["policy.parquet", "failures.parquet", "rounds.csv", "summary.json"],
+    }
+    write_json(run_dir / "summary.json", summary)
+    return summary

@@ -1,0 +1,67 @@
+"""What the terminal shows: one progress line per round with the figures that matter, then a summary."""
+
+from __future__ import annotations
+
+from typing import Any, Mapping
+
+from rich.console import Console
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+from rich.table import Table
+
+
+def _pct(x: float | None) -> str:
+    return "-" if x is None else f"{100 * x:.1f}%"
+
+
+class RoundDisplay:
+    """A rich progress bar whose description carries the round's key figures."""
+
+    def __init__(self, total_rounds: int, title: str, enabled: bool = True,
+                 console: Console | None = None):
+        self.console = console or Console(stderr=True)
+        self.enabled = enabled
+        self._progress = Progress(TextColumn("[bold]{task.fields[title]}"), BarColumn(),
+                                  MofNCompleteColumn(), TimeElapsedColumn(),
+                                  TextColumn("{task.description}"), console=self.console,
+                                  disable=not enabled, transient=False)
+        self._task = self._progress.add_task("compiling...", total=total_rounds, title=title)
+
+    def __enter__(self):
+        self._progress.__enter__()
+        return self
+
+    def __exit__(self, *exc):
+        self._progress.__exit__(*exc)
+
+    def round_done(self, round_index: int, m: Mapping[str, Any]) -> None:
+        text = (f"τ={m['tau']:.2f} acc θ {m.get('repair/acceptance_rate', float('nan')):.2f} "
+                f"φ {m.get('predict/acceptance_rate', float('nan')):.2f} | test FR "
+                f"{_pct(m.get('test/failure_rate'))} mean {m.get('test/mean_cost', float('nan')):.3f} "
+                f"p99 {m.get('test/p99_cost', float('nan')):.3f} | predicted FR "
+                f"{_pct(m.get('predicted/failure_rate'))}")
+        self._progress.update(self._task, completed=round_index, description=text)
+        if not self.console.is_terminal and self.enabled:
+            self.console.print(f"round {round_index}: {text}", highlight=False)
+
+
+def print_summary(console: Console, summary: Mapping[str, Any]) -> None:
+    """The one-screen summary at the end of a run."""
+    table = Table(title=f"{summary['task']} · {summary['method']} · seed {summary['seed']} · "
+                        f"run {summary['run_id']}")
+    table.add_column("test set", justify="left")
+    table.add_column("initial policy", justify="right")
+    table.add_column("repaired policy", justify="right")
+    init, rep = summary["initial"], summary["repaired"]
+    ci = lambda m: f"{_pct(m['failure_rate'])} [{_pct(m['failure_rate_ci'][0])}, {_pct(m['failure_rate_ci'][1])}]"
+    table.add_row("failure rate [95% CI]", ci(init), ci(rep))
+    for key, label in (("mean_cost", "mean cost"), ("p99_cost", "99th pct cost"),
+                       ("max_cost", "max cost")):
+        table.add_row(label, f"{init[key]:.4f}", f"{rep[key]:.4f}")
+    console.print(table)
+    fs = summary["failure_set"]
+    console.print(f"predicted failures: {fs['failures']} of {fs['size']} chains above J* = "
+                  f"{summary['failure_level']}; mean pairwise distance {fs['mean_pairwise_distance']:.3f}")
+    console.print(f"wall time {summary['wall_time_seconds']:.1f} s · outputs {summary['run_dir']}")
+    if summary.get("mlflow", {}).get("run_id"):
+        console.print(f"MLflow run {summary['mlflow']['run_id']} "
+                      f"(experiment {summary['mlflow']['experiment']}): make mlflow-ui")

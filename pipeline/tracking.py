@@ -1,0 +1,93 @@
+"""MLflow tracking from the coordinator only: params once, metrics per round in batches, artifacts.
+
+Defaults to a SQLite store in the project folder (MLflow 3.18 refuses the ./mlruns file store)
+with file artifacts under <project dir>/mlartifacts; nothing needs to be started by hand.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from pathlib import Path
+from typing import Any, Mapping
+
+from pipeline.runtime import project_dir
+
+
+def default_tracking_uri() -> str:
+    return f"sqlite:///{project_dir() / 'mlflow.db'}"
+
+
+class NullTracker:
+    """Tracking switched off (tracking.enabled=false): every call is a no-op."""
+
+    run_id: str | None = None
+    experiment_id: str | None = None
+
+    def log_params(self, params: Mapping[str, Any]) -> None: ...
+    def log_metrics(self, metrics: Mapping[str, float], step: int | None = None) -> None: ...
+    def set_tags(self, tags: Mapping[str, str]) -> None: ...
+    def log_artifacts(self, folder: Path) -> None: ...
+    def end(self, status: str = "FINISHED") -> None: ...
+
+
+class MlflowTracker:
+    """One MLflow run, written through MlflowClient (no global fluent state)."""
+
+    def __init__(self, uri: str | None, experiment: str, run_name: str, tags: Mapping[str, str]):
+        import mlflow
+        from mlflow.tracking import MlflowClient
+
+        self.uri = uri or default_tracking_uri()
+        self._client = MlflowClient(tracking_uri=self.uri)
+        exp = self._client.get_experiment_by_name(experiment)
+        if exp is None:
+            artifacts = (project_dir() / "mlartifacts").as_uri() if self.uri.startswith("sqlite") else None
+            try:
+                self.experiment_id = self._client.create_experiment(experiment,
+                                                                    artifact_location=artifacts)
+            except mlflow.exceptions.MlflowException:  # created concurrently by another run
+                self.experiment_id = self._client.get_experiment_by_name(experiment).experiment_id
+        else:
+            self.experiment_id = exp.experiment_id
+        run = self._client.create_run(self.experiment_id, run_name=run_name, tags=dict(tags))
+        self.run_id = run.info.run_id
+
+    def log_params(self, params: Mapping[str, Any]) -> None:
+        from mlflow.entities import Param
+
+        items = [Param(k, _param_text(v)) for k, v in sorted(params.items())]
+        for i in range(0, len(items), 100):  # MLflow caps a batch at 100 params
+            self._client.log_batch(self.run_id, params=items[i:i + 100])
+
+    def log_metrics(self, metrics: Mapping[str, float], step: int | None = None) -> None:
+        from mlflow.entities import Metric
+
+        now = int(time.time() * 1000)
+        items = [Metric(k, float(v), now, step or 0) for k, v in metrics.items()
+                 if v is not None and math.isfinite(float(v))]
+        for i in range(0, len(items), 1000):
+            self._client.log_batch(self.run_id, metrics=items[i:i + 1000])
+
+    def set_tags(self, tags: Mapping[str, str]) -> None:
+        from mlflow.entities import RunTag
+
+        self._client.log_batch(self.run_id, tags=[RunTag(k, str(v)) for k, v in tags.items()])
+
+    def log_artifacts(self, folder: Path) -> None:
+        self._client.log_artifacts(self.run_id, str(folder))
+
+    def end(self, status: str = "FINISHED") -> None:
+        self._client.set_terminated(self.run_id, status=status)
+
+
+def _param_text(value: Any) -> str:
+    text = "null" if value is None else str(value)
+    return text if len(text) <= 6000 else text[:5997] + "..."
+
+
+def make_tracker(enabled: bool, uri: str | None, experiment: str, run_name: str,
+                 tags: Mapping[str, str]):
+    if not enabled:
+        return NullTracker()
+    return MlflowTracker(uri, experiment, run_name, tags)

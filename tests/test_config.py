@@ -1,0 +1,67 @@
+"""Config loading: the paper's hyperparameters, overrides, and clear errors for bad input."""
+
+import math
+
+import pytest
+
+from pipeline.config import ConfigError, config_from_dict, load_config, parse_override
+
+
+@pytest.mark.parametrize("task,ep_step,quench", [("power14", 1e-2, 25), ("power57", 1e-4, 20)])
+def test_paper_hyperparameters(task, ep_step, quench):
+    c = load_config(task)
+    assert (c.rounds, c.steps_per_round, c.chains) == (50, 10, 10)
+    assert c.repair.step_size == 1e-6 and c.predict.step_size == ep_step
+    assert c.quench_rounds == quench and c.tempering_alpha == 5.0
+    assert c.repair.grad_clip == 100.0 and c.method == "r1" and c.executor == "local"
+
+
+def test_overrides_and_types():
+    c = load_config("power14", ["rounds=5", "quench_rounds=2", "repair.step_size=1e-5", "method=gd_r",
+                                "predict.grad_clip=inf", "tempering_alpha=null"])
+    assert c.rounds == 5 and c.repair.step_size == 1e-5 and c.method == "gd_r"
+    assert math.isinf(c.predict.grad_clip) and c.tempering_alpha is None
+    assert config_from_dict(c.to_dict()) == c
+    assert parse_override("a.b=3") == ("a.b", 3)
+
+
+@pytest.mark.parametrize("override,fragment", [
+    (["roundz=5"], "unknown config key roundz"),
+    (["repair.stepsize=1"], "repair.stepsize"),
+    (["rounds=five"], "rounds must be an integer"),
+    (["rounds=2.5"], "rounds must be an integer"),
+    (["chains=0"], "chains must be > 0"),
+    (["repair.step_size=-1e-3"], "repair.step_size must be > 0"),
+    (["method=sgd"], "method must be one of r1, r0, gd_a, gd_r, l2c"),
+    (["executor=slurm"], "executor must be one of local"),
+    (["quench_rounds=60"], "quench_rounds must be between 0 and rounds=50"),
+    (["quench_rounds=-1", "method=r0"], "quench_rounds must be >= 0"),
+    (["repair=3"], "repair must be a mapping"),
+    (["tracking.enabled=maybe"], "tracking.enabled must be true or false"),
+    (["rounds"], "must look like key=value"),
+    (["l2c.baseline_update_rate=2"], "l2c.baseline_update_rate"),
+])
+def test_bad_values_name_the_field(override, fragment):
+    with pytest.raises(ConfigError, match=fragment.replace("(", r"\(").replace(")", r"\)")):
+        load_config("power14", override)
+
+
+def test_unknown_task_lists_known_tasks():
+    with pytest.raises(ConfigError, match="known tasks: .*power14.*power57"):
+        load_config("power99")
+
+
+def test_yaml_file_errors(tmp_path):
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("task: power14\nrounds: [1, 2\n")
+    with pytest.raises(ConfigError, match="not valid YAML"):
+        load_config("power14", path=bad)
+    extra = tmp_path / "extra.yaml"
+    extra.write_text("task: power14\nrepair:\n  step_size: 1.0e-6\n  momentum: 0.9\n")
+    with pytest.raises(ConfigError, match="repair.momentum"):
+        load_config("power14", path=extra)
+
+
+def test_non_quenching_method_ignores_quench_rounds():
+    c = load_config("power57", ["method=r0", "rounds=5"])  # the README's example
+    assert c.rounds == 5 and c.quench_rounds == 20

@@ -1,0 +1,104 @@
+"""End to end on power14 with a small config: run folder, Parquet files, MLflow run, determinism."""
+
+import json
+
+import mlflow
+import numpy as np
+import pytest
+from mlflow.tracking import MlflowClient
+
+from hardware_export import read_failure_set, read_policy
+from pipeline.cli import main
+from pipeline.config import load_config
+from pipeline.coordinator import run_experiment
+
+SMALL = ["rounds=4", "steps_per_round=3", "chains=4", "quench_rounds=1",
+         "evaluation.test_set_size=64", "output.progress=false"]
+
+
+@pytest.fixture(scope="module")
+def small_run(tmp_path_factory):
+    root = tmp_path_factory.mktemp("project")
+    mp = pytest.MonkeyPatch()
+    mp.setenv("RADIUM_PROJECT_DIR", str(root))
+    try:
+        config = load_config("power14", SMALL)
+        yield root, config, run_experiment(config)
+    finally:
+        mp.undo()
+
+
+def test_run_folder_and_summary(small_run):
+    root, config, result = small_run
+    run_dir = root / "runs" / "power14" / result.run_id
+    assert result.run_dir == run_dir
+    summary = json.loads((run_dir / "summary.json").read_text())
+    for part in ("initial", "repaired"):
+        m = summary[part]
+        assert set(m) >= {"failure_rate", "failure_rate_ci", "mean_cost", "p99_cost", "max_cost"}
+        lo, hi = m["failure_rate_ci"]
+        assert 0 <= lo <= m["failure_rate"] <= hi <= 1
+        assert np.isfinite(m["mean_cost"]) and m["max_cost"] >= m["p99_cost"]
+    assert summary["config"]["rounds"] == 4 and summary["seed"] == 0
+    assert summary["versions"]["jax"] and summary["versions"]["mlflow"]
+    assert summary["wall_time_seconds"] > 0
+    assert not list(run_dir.glob(".*tmp"))
+
+
+def test_parquet_outputs_match_result(small_run):
+    _, config, result = small_run
+    theta, meta = read_policy(result.run_dir / "policy.parquet")
+    np.testing.assert_array_equal(theta, result.final_theta)
+    assert theta.shape == (32,) and meta["radium.task"] == "power14"
+    failures, fmeta = read_failure_set(result.run_dir / "failures.parquet")
+    np.testing.assert_array_equal(failures["phi"], result.final_phis)
+    assert failures["phi"].shape == (4, 20) and np.all(np.isfinite(failures["cost"]))
+    assert float(fmeta["radium.failure_level"]) == 4.0
+
+
+def test_mlflow_run_has_params_metrics_artifacts(small_run):
+    root, config, result = small_run
+    mlflow_info = result.summary["mlflow"]
+    client = MlflowClient(tracking_uri=f"sqlite:///{root / 'mlflow.db'}")
+    run = client.get_run(mlflow_info["run_id"])
+    assert run.info.status == "FINISHED"
+    assert run.data.params["repair.step_size"] == "1e-06" and run.data.params["chains"] == "4"
+    tau = client.get_metric_history(run.info.run_id, "tau")
+    assert [m.step for m in tau] == [1, 2, 3, 4]
+    assert len(client.get_metric_history(run.info.run_id, "test/failure_rate")) == 5  # round 0..4
+    for key in ("repair/acceptance_rate", "predict/mean_logdensity", "repair/grad_norm",
+                "final/repaired/failure_rate"):
+        assert key in run.data.metrics
+    artifacts = {a.path for a in client.list_artifacts(run.info.run_id)}
+    assert {"summary.json", "policy.parquet", "failures.parquet"} <= artifacts
+
+
+def test_same_seed_same_result(small_run, isolated_project):
+    _, config, result = small_run
+    again = run_experiment(config.__class__(**{**config.__dict__,
+                                               "tracking": config.tracking.__class__(enabled=False)}))
+    np.testing.assert_array_equal(again.final_theta, result.final_theta)
+    np.testing.assert_array_equal(again.final_phis, result.final_phis)
+
+
+def test_cli_bad_input_exits_before_work(isolated_project, capsys):
+    assert main(["experiment", "power14", "rounds=0"]) == 2
+    assert "rounds must be > 0" in capsys.readouterr().err
+    assert main(["experiment", "power99"]) == 2
+    assert "known tasks" in capsys.readouterr().err
+    assert not (isolated_project / "runs").exists() and not (isolated_project / "mlflow.db").exists()
+    with pytest.raises(SystemExit):
+        main(["experiment", "power14", "--method", "sgd"])
+
+
+@pytest.mark.parametrize("method", ["r0", "gd_a", "gd_r", "l2c"])
+def test_every_method_runs(method, isolated_project):
+    config = load_config("power14", SMALL + [f"method={method}", "tracking.enabled=false"])
+    result = run_experiment(config)
+    assert np.all(np.isfinite(result.final_theta))
+    if method == "gd_r":  # no prediction: the failures are the initial prior draws
+        from envs import make_task
+        from radium_core.keys import init_keys
+
+        phis0 = np.asarray(make_task("power14").sample_phi(init_keys(0).init_phi, 4))
+        np.testing.assert_array_equal(result.final_phis, phis0)
