@@ -53,7 +53,7 @@ def main() -> None:
         project = Path(tmp)
         for k, method in enumerate(args.methods.split(",")):
             row = run_once(args.task, method, project, args.extra)
-            row["cache"] = "cold" if k == 0 else "warm"
+            row["cache"] = "cold" if k == 0 else "warm"  # warm: cache shared with earlier runs (a new method still compiles its own kernels)
             rows.append(row)
             print(f"{method:5s} {row['cache']:4s} wall {row['wall_s']:6.1f} s (inside {row['inner_wall_s']:5.1f} s) "
                   f"peak {row['peak_rss_mb']:6.0f} MB | FR {row['initial']['failure_rate']:.3f} -> "
