@@ -4,7 +4,7 @@
 task: power57
 method: r1            # r1 | r0 | gd_a | gd_r | l2c (| ula)
 seed: 0
-executor: local
+executor: local       # local (one process) | ray (chains in Ray actors, see ray:)
 rounds: 50            # N (the paper's M)
 steps_per_round: 10   # K
 chains: 10            # n, per population
@@ -25,3 +25,6 @@ l2c:
 evaluation:
   test_set_size: 1000
   test_every: 1
+ray:                  # executor=ray only
+  address: null       # null: $RAY_ADDRESS if set, else start a local Ray on this machine's cores
+  chains_per_actor: auto  # n chains per actor, or auto: max(1, floor(CPUs / 2)) actors per population

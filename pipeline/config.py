@@ -11,7 +11,7 @@ import math
 import typing
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Literal, Optional
+from typing import Any, Literal, Optional, Union
 
 import yaml
 
@@ -21,7 +21,10 @@ from radium_core.methods import METHODS
 
 METHOD_NAMES = tuple(METHODS)
 QUENCHING_METHODS = tuple(name for name, m in METHODS.items() if m.quench)
-EXECUTOR_NAMES = ("local",)
+EXECUTOR_NAMES = ("local", "ray")
+
+# A count of at least 1, or "auto" (the executor picks); checked by _coerce.
+PositiveIntOrAuto = Union[int, Literal["auto"]]
 
 
 class ConfigError(ValueError):
@@ -87,6 +90,21 @@ class OutputConfig:
 
 
 @dataclass(frozen=True)
+class RayConfig:
+    """Where and how executor=ray runs the chains (ignored by executor=local)."""
+
+    address: Optional[str] = None  # a running cluster; null: $RAY_ADDRESS, else a new local Ray
+    # chains per ChainActor: n >= 1 (1 = one actor per chain), or "auto": each population's
+    # chains packed onto max(1, floor(cluster CPUs / 2)) actors (one per population on 2 cores)
+    chains_per_actor: PositiveIntOrAuto = "auto"
+
+    def validate(self, prefix: str) -> None:
+        if self.address is not None and not self.address.strip():
+            raise ConfigError(f"{prefix}.address must be null or a Ray address such as "
+                              f"'ray://host:10001' or 'auto', got {self.address!r}")
+
+
+@dataclass(frozen=True)
 class ExperimentConfig:
     """One RADIUM run: the task, the method, the loop sizes and the per-population samplers."""
 
@@ -106,6 +124,7 @@ class ExperimentConfig:
     evaluation: EvaluationConfig = field(default_factory=EvaluationConfig)
     tracking: TrackingConfig = field(default_factory=TrackingConfig)
     output: OutputConfig = field(default_factory=OutputConfig)
+    ray: RayConfig = field(default_factory=RayConfig)
 
     def validate(self) -> "ExperimentConfig":
         from envs.registry import TASK_NAMES
@@ -129,7 +148,7 @@ class ExperimentConfig:
                               f"rounds={self.rounds} quench_rounds={self.rounds // 2}")
         if self.tempering_alpha is not None:
             _positive("tempering_alpha", self.tempering_alpha)
-        for name in ("repair", "predict", "l2c", "evaluation", "tracking", "output"):
+        for name in ("repair", "predict", "l2c", "evaluation", "tracking", "output", "ray"):
             getattr(self, name).validate(name)
         return self
 
@@ -162,6 +181,10 @@ def _type_name(tp) -> str:
 
 def _coerce(path: str, value: Any, tp: Any) -> Any:
     """Check `value` against annotation `tp` (after YAML parsing); ints widen to floats."""
+    if tp == PositiveIntOrAuto:
+        if value == "auto" or (isinstance(value, int) and not isinstance(value, bool) and value >= 1):
+            return value
+        raise ConfigError(f"{path} must be a positive integer or 'auto', got {value!r}")
     origin = typing.get_origin(tp)
     if origin is typing.Union:  # Optional[X]
         args = [a for a in typing.get_args(tp) if a is not type(None)]

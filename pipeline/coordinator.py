@@ -93,22 +93,38 @@ def _jitted_cost_statistics():
     return jax.jit(cost_statistics, static_argnums=1)
 
 
-def cost_statistics(costs: np.ndarray, failure_level: float):
-    """radium_core.evaluation.cost_statistics, jitted once per process (host numpy scalars out)."""
-    import jax
-
-    return jax.device_get(_jitted_cost_statistics()(np.asarray(costs, np.float32), float(failure_level)))
-
-
 class PolicyEvaluator:
-    """Jitted J(theta, phi_j) for one policy against a set of phis (the test set, the failures);
-    compiled once per task and process."""
+    """J(theta, phi_j) of one policy against a fixed-size set of phis (failures + test set), and
+    the cost statistics of the failure and test parts; compiled in the background at creation."""
 
-    def __init__(self, task):
-        self._costs = _policy_costs_fn(task.name)
+    def __init__(self, task, num_failures: int, num_test: int):
+        from pipeline.compile import compile_in_background
 
-    def costs(self, theta: np.ndarray, phis: np.ndarray) -> np.ndarray:
-        return np.asarray(self._costs(np.asarray(theta, np.float32), np.asarray(phis, np.float32)))
+        self.failure_level = float(task.failure_level)
+        self.num_failures = num_failures
+        stats = _jitted_cost_statistics()
+        self._compiled = compile_in_background({
+            "costs": (_policy_costs_fn(task.name),
+                      (np.zeros(task.theta_dim, np.float32),
+                       np.zeros((num_failures + num_test, task.phi_dim), np.float32))),
+            "failure_stats": (stats, (np.zeros(num_failures, np.float32), self.failure_level)),
+            "test_stats": (stats, (np.zeros(num_test, np.float32), self.failure_level))})
+
+    def _fn(self, name: str):
+        return self._compiled[name].result()
+
+    def costs(self, theta: np.ndarray, phis: np.ndarray, test_phis: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(costs of the failures (n,), costs of the test set (m,)) for policy `theta`."""
+        all_phis = np.concatenate([np.asarray(phis, np.float32), np.asarray(test_phis, np.float32)])
+        costs = np.asarray(self._fn("costs")(np.asarray(theta, np.float32), all_phis))
+        return costs[:self.num_failures], costs[self.num_failures:]
+
+    def statistics(self, costs: np.ndarray, part: str) -> dict:
+        """metrics_dict of `costs` for part 'failure' or 'test' (host numbers)."""
+        import jax
+
+        stats = jax.device_get(self._fn(f"{part}_stats")(np.asarray(costs, np.float32)))
+        return metrics_dict(stats)
 
 
 def _check_finite(task_name: str, what: str, values: np.ndarray, round_index: int) -> None:
@@ -122,11 +138,13 @@ def _check_finite(task_name: str, what: str, values: np.ndarray, round_index: in
 def run_experiment(config: ExperimentConfig, run_id: str | None = None, console=None) -> RunResult:
     """Run one experiment end to end and write runs/<task>/<run_id>/."""
     wall_start = time.perf_counter()
+    from pipeline.executor import make_executor, prepare_executor
+
+    prepare_executor(config.executor, config.ray)  # executor=ray: ray.init before any JAX op
     configure_jax()
     from rich.console import Console
 
     from envs import make_task
-    from pipeline.executor import make_executor
     from pipeline.outputs import write_run_outputs
     from pipeline.progress import RoundDisplay, print_summary
     from pipeline.tracking import make_tracker
@@ -146,6 +164,7 @@ def run_experiment(config: ExperimentConfig, run_id: str | None = None, console=
     phis = np.asarray(task.sample_phi(keys.init_phi, config.chains), np.float32)
     test_phis = np.asarray(task.sample_phi(keys.test_set, config.evaluation.test_set_size), np.float32)
 
+    evaluator = PolicyEvaluator(task, config.chains, test_phis.shape[0])  # compiles in background
     experiment = config.tracking.experiment or f"radium-{config.task}"
     tracker = make_tracker(config.tracking.enabled, config.tracking.uri, experiment, run_id,
                            tags={"task": config.task, "method": config.method,
@@ -155,14 +174,14 @@ def run_experiment(config: ExperimentConfig, run_id: str | None = None, console=
                         "task.phi_dim": task.phi_dim, "task.failure_level": task.failure_level,
                         **{f"method.{k}": v for k, v in method._asdict().items()},
                         "sample_budget": config.rounds * config.steps_per_round * config.chains})
-    evaluator = PolicyEvaluator(task)
-    executor = make_executor(config.executor, task, method, round_settings(config), config.seed)
+    executor = make_executor(config.executor, task, method, round_settings(config), config.seed,
+                             ray_config=config.ray)
     status = "FAILED"
     try:
         executor.set_populations(thetas, phis)
-        initial_costs = evaluator.costs(thetas[0], test_phis)
+        _, initial_costs = evaluator.costs(thetas[0], phis, test_phis)
         _check_finite(task.name, "test-set cost of the initial policy", initial_costs, 0)
-        initial = metrics_dict(cost_statistics(initial_costs, task.failure_level))
+        initial = evaluator.statistics(initial_costs, "test")
         tracker.log_metrics(_prefixed("test", initial), step=0)
 
         theta_logdensity = np.full(config.chains, -np.inf, np.float32)
@@ -193,13 +212,11 @@ def run_experiment(config: ExperimentConfig, run_id: str | None = None, console=
                     m.update(_population_metrics("predict", res))
                 best = int(np.argmax(theta_logdensity)) if method.repair else 0
                 eval_start = time.perf_counter()
-                predicted_costs = evaluator.costs(thetas[best], phis)
-                m.update(_prefixed("predicted", metrics_dict(
-                    cost_statistics(predicted_costs, task.failure_level))))
+                failure_costs, test_costs = evaluator.costs(thetas[best], phis, test_phis)
+                m.update(_prefixed("predicted", evaluator.statistics(failure_costs, "failure")))
                 if i % config.evaluation.test_every == 0 or i == config.rounds:
-                    test_costs = evaluator.costs(thetas[best], test_phis)
                     _check_finite(task.name, "test-set cost", test_costs, i)
-                    repaired = metrics_dict(cost_statistics(test_costs, task.failure_level))
+                    repaired = evaluator.statistics(test_costs, "test")
                     m.update(_prefixed("test", repaired))
                 m["best_chain"] = best
                 m["time/evaluation_seconds"] = time.perf_counter() - eval_start
@@ -209,7 +226,7 @@ def run_experiment(config: ExperimentConfig, run_id: str | None = None, console=
                 display.round_done(i, m)
 
         final_theta = thetas[best]
-        failure_costs = evaluator.costs(final_theta, phis)
+        failure_costs, _ = evaluator.costs(final_theta, phis, test_phis)
         wall = time.perf_counter() - wall_start
         summary = write_run_outputs(
             run_dir=run_dir, run_id=run_id, config=config, task=task, method=method,

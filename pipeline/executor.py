@@ -30,7 +30,8 @@ class PopulationResult:
     acceptance_rate: np.ndarray  # (chains,)
     nan_count: np.ndarray  # (chains,)
     grad_norm: np.ndarray  # (chains,)
-    compute_seconds: float = 0.0
+    compute_seconds: float = 0.0  # the jitted update itself (distributed: the slowest worker's)
+    overhead_seconds: float = 0.0  # the rest of advance(): transfers, scheduling, waiting (0 in-process)
 
 
 class ChainExecutor(Protocol):
@@ -72,13 +73,29 @@ class LocalExecutor:
 
     def __init__(self, problem, method: Method, settings: dict[str, RoundSettings], seed: int):
         self._seed = seed
-        self._updates = {name: jitted_population_update(problem, method, settings[name], pop_id)
-                         for name, pop_id in POPULATIONS.items()}
+        self._jitted = {name: jitted_population_update(problem, method, settings[name], pop_id)
+                        for name, pop_id in POPULATIONS.items()}
+        self._updates: dict = {}  # compiled for the current shapes by set_populations
         self._positions: dict[str, np.ndarray] = {}
 
     def set_populations(self, thetas: np.ndarray, phis: np.ndarray) -> None:
         self._positions = {"repair": np.asarray(thetas, np.float32),
                            "predict": np.asarray(phis, np.float32)}
+        self._compile(self._positions["repair"], self._positions["predict"])
+
+    def _compile(self, thetas: np.ndarray, phis: np.ndarray) -> None:
+        """AOT-compile both populations' updates for these shapes, side by side (pipeline.compile)."""
+        from pipeline.compile import compile_in_background
+
+        others = {"repair": phis, "predict": thetas}
+        jobs = {}
+        for name, update in self._jitted.items():
+            positions = self._positions[name]
+            keys = chain_keys.chain_round_keys(self._seed, POPULATIONS[name],
+                                               np.arange(positions.shape[0]), 1)
+            jobs[name] = (update, (keys, positions, others[name], np.float32(1.0), np.bool_(True)))
+        futures = compile_in_background(jobs)
+        self._updates = {name: future.result() for name, future in futures.items()}
 
     def advance(self, population: str, round_index: int, tau: float, stochastic: bool,
                 others: np.ndarray) -> PopulationResult:
@@ -103,8 +120,27 @@ class LocalExecutor:
         self._updates.clear()
 
 
+def prepare_executor(name: str, ray_config=None) -> None:
+    """Process set-up an executor needs before the driver's first JAX operation.
+
+    executor=ray: connect to (or start) Ray now, because ray.init starts processes and JAX warns
+    about forking once its backend is up. The coordinator calls this first thing.
+    """
+    if name == "ray":
+        from pipeline.ray_executor import ensure_ray
+
+        ensure_ray(getattr(ray_config, "address", None))
+
+
 def make_executor(name: str, problem, method: Method, settings: dict[str, RoundSettings],
-                  seed: int) -> ChainExecutor:
+                  seed: int, ray_config=None) -> ChainExecutor:
+    """The executor called `name`; `ray_config` (pipeline.config.RayConfig) is used by 'ray' only."""
     if name == "local":
         return LocalExecutor(problem, method, settings, seed)
-    raise ValueError(f"executor must be one of: local; got {name!r}")
+    if name == "ray":
+        from pipeline.ray_executor import RayExecutor  # imports ray: only when asked for
+
+        return RayExecutor(problem, method, settings, seed,
+                           address=getattr(ray_config, "address", None),
+                           chains_per_actor=getattr(ray_config, "chains_per_actor", "auto"))
+    raise ValueError(f"executor must be one of: local, ray; got {name!r}")

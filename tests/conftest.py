@@ -18,3 +18,17 @@ def isolated_project(tmp_path, monkeypatch):
     """A throw-away project folder: runs/ and mlflow.db land in tmp_path."""
     monkeypatch.setenv("RADIUM_PROJECT_DIR", str(tmp_path))
     return tmp_path
+
+
+@pytest.fixture(scope="session")
+def ray_cluster():
+    """One local Ray for the whole test session (start + stop cost seconds): 2 CPUs, no dashboard,
+    a fixed object store. Started on first use; executors leave a Ray they did not start alone."""
+    ray = pytest.importorskip("ray")
+    started = not ray.is_initialized()
+    if started:
+        ray.init(address="local", num_cpus=2, include_dashboard=False,
+                 object_store_memory=256 * 1024**2)
+    yield ray
+    if started:
+        ray.shutdown()

@@ -1,0 +1,260 @@
+"""The Ray executor: each population's chains split into contiguous blocks, one block per ChainActor.
+
+Same interface as pipeline.executor.LocalExecutor. The coordinator (driver) keeps the schedule
+and the outputs; actors keep their chains' positions between rounds. Per `advance` the driver
+puts `others` into the object store once, calls `advance` on every actor of that population and
+gathers the blocks in chain order. Each actor builds its own jitted K-step update from plain data
+(task name, Method, RoundSettings, population id, seed) with
+`jitted_population_update(envs.make_task(name), ...)`, never from a pickled JAX function, and
+derives its chains' keys from their global chain indices (radium_core.keys.chain_round_keys),
+so any layout gives the same chains as LocalExecutor, up to float round-off.
+
+Layout (`ray.chains_per_actor`):
+* an integer c >= 1: blocks of c chains (the last block may be smaller), ceil(n / c) actors per
+  population; c = 1 is one actor per chain.
+* "auto": each population's n chains split as evenly as possible over
+  min(n, max(1, floor(cluster CPUs / 2))) actors: the two populations run one after the other
+  but share the cluster, so each gets half of it (on a 2-core laptop: 1 actor per population,
+  i.e. LocalExecutor's vectorised batch in a worker process).
+
+Each actor asks for 1 CPU, or cluster CPUs / actors when a layout has more actors than CPUs (so
+a chains_per_actor=1 layout still schedules on a laptop, oversubscribed), and runs with XLA's
+CPU thread pool reduced (ACTOR_XLA_FLAGS) and the driver's JAX persistent compilation cache.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import time
+from typing import Sequence
+
+import numpy as np
+import ray
+
+from pipeline.executor import POPULATIONS, PopulationResult
+from pipeline.runtime import project_dir
+from radium_core.methods import Method
+from radium_core.rounds import RoundSettings
+
+# Partial help against XLA sizing its thread pool to every host core (ecosystem notes §3.5).
+ACTOR_XLA_FLAGS = "--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1"
+OBJECT_STORE_BYTES = 256 * 1024**2  # positions and per-chain figures only: small and fixed
+
+_started_ray = False  # whether this process's ray.init came from ensure_ray
+_init_seconds = 0.0  # how long that ray.init took
+
+
+def _local_cpus() -> int:
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # not Linux
+        return os.cpu_count() or 1
+
+
+def ensure_ray(address: str | None = None) -> bool:
+    """Connect to Ray, or start a local one, unless Ray is already initialised in this process.
+
+    `address` (config ray.address), else $RAY_ADDRESS: connect to that cluster. Neither: start a
+    new local Ray with this machine's cores, no dashboard and a fixed 256 MiB object store.
+    Returns True if this call initialised Ray; an already-initialised Ray (e.g. a test session's
+    cluster) is left alone and never shut down by the executor.
+    """
+    global _started_ray, _init_seconds
+    if ray.is_initialized():
+        return False
+    start = time.perf_counter()
+    address = address or os.environ.get("RAY_ADDRESS") or None
+    if address:
+        ray.init(address=address, ignore_reinit_error=True)
+    else:
+        ray.init(address="local", num_cpus=_local_cpus(), include_dashboard=False,
+                 object_store_memory=OBJECT_STORE_BYTES, ignore_reinit_error=True)
+    _started_ray, _init_seconds = True, time.perf_counter() - start
+    return True
+
+
+def chain_blocks(num_chains: int, chains_per_actor: int | str, cluster_cpus: float) -> list[tuple[int, int]]:
+    """Contiguous [start, stop) chain blocks of one population, one per actor (see the module doc)."""
+    if num_chains < 1:
+        raise ValueError(f"a population needs at least one chain, got {num_chains}")
+    if chains_per_actor == "auto":
+        actors = min(num_chains, max(1, int(cluster_cpus) // 2))
+        size, extra = divmod(num_chains, actors)  # the first `extra` blocks get one more chain
+        bounds = np.cumsum([0] + [size + (i < extra) for i in range(actors)])
+        return [(int(a), int(b)) for a, b in zip(bounds[:-1], bounds[1:])]
+    if isinstance(chains_per_actor, bool) or not isinstance(chains_per_actor, int) or chains_per_actor < 1:
+        raise ValueError(f"chains_per_actor must be a positive integer or 'auto', got {chains_per_actor!r}")
+    return [(start, min(start + chains_per_actor, num_chains))
+            for start in range(0, num_chains, chains_per_actor)]
+
+
+def actor_num_cpus(total_actors: int, cluster_cpus: float) -> float:
+    """1 CPU per actor, or an equal share when there are more actors than CPUs (Ray: 1e-4 steps)."""
+    share = math.floor(cluster_cpus / max(total_actors, 1) * 1e4) / 1e4
+    return max(min(1.0, share), 1e-4)
+
+
+def actor_env_vars() -> dict[str, str]:
+    """Environment of every chain actor, fixed before its first `import jax`."""
+    env = {k: v for k, v in os.environ.items() if k.startswith("JAX_")}  # e.g. JAX_ENABLE_X64
+    env["XLA_FLAGS"] = f"{os.environ.get('XLA_FLAGS', '')} {ACTOR_XLA_FLAGS}".strip()
+    env["RADIUM_PROJECT_DIR"] = str(project_dir())
+    return env
+
+
+def _driver_cache_dir() -> str:
+    """The driver's JAX persistent cache folder (tests set one), else <project dir>/.jax_cache."""
+    import jax
+
+    return jax.config.jax_compilation_cache_dir or str(project_dir() / ".jax_cache")
+
+
+@ray.remote(num_cpus=1)
+class ChainActor:
+    """A contiguous block of one population's chains and the jitted K-step update that moves them."""
+
+    def __init__(self, task_name: str, method: Method, settings: RoundSettings, population: int,
+                 seed: int, chain_indices: Sequence[int], positions: np.ndarray, cache_dir: str):
+        start = time.perf_counter()
+        from pipeline.runtime import configure_jax
+
+        configure_jax(cache_dir)
+        from envs import make_task
+        from pipeline.executor import jitted_population_update
+
+        self._update = jitted_population_update(make_task(task_name), method, settings, population)
+        self._population = population
+        self._seed = seed
+        self._indices = np.asarray(chain_indices, np.int64)
+        self.set_positions(positions)
+        self._build_seconds = time.perf_counter() - start
+
+    def set_positions(self, positions: np.ndarray) -> None:
+        positions = np.array(positions, np.float32)  # a private, writable copy
+        if positions.shape[0] != self._indices.shape[0]:
+            raise ValueError(f"actor holds {self._indices.shape[0]} chains, got {positions.shape[0]} positions")
+        self._positions = positions
+
+    def _run(self, round_index: int, tau: float, stochastic: bool, others: np.ndarray):
+        import jax
+
+        from radium_core import keys as chain_keys
+
+        keys = chain_keys.chain_round_keys(self._seed, self._population, self._indices, round_index)
+        start = time.perf_counter()
+        out = self._update(keys, self._positions, np.asarray(others, np.float32), np.float32(tau),
+                           np.bool_(stochastic))
+        new_positions, logdensity, info = jax.device_get(out)
+        return new_positions, logdensity, info, time.perf_counter() - start
+
+    def ready(self, others: np.ndarray) -> dict[str, float]:
+        """Compile (or load from the persistent cache) by running one discarded round on the real shapes."""
+        _, _, _, seconds = self._run(0, 1.0, True, others)
+        return {"build_seconds": self._build_seconds, "first_call_seconds": seconds}
+
+    def advance(self, round_index: int, tau: float, stochastic: bool, others: np.ndarray):
+        new_positions, logdensity, info, seconds = self._run(round_index, tau, stochastic, others)
+        self._positions = np.asarray(new_positions)
+        return (self._positions, np.asarray(logdensity), np.asarray(info.acceptance_rate),
+                np.asarray(info.nan_count), np.asarray(info.grad_norm), seconds)
+
+
+class RayExecutor:
+    """Both populations' chains in ChainActor blocks (module doc: layout, CPUs, environment).
+
+    Actors are started by the first set_populations (which knows the chain counts and shapes) and
+    are ready, i.e. compiled, when it returns; `startup` then holds the timings. close() kills the
+    actors, and shuts Ray down only if ensure_ray started it in this process.
+    """
+
+    def __init__(self, problem, method: Method, settings: dict[str, RoundSettings], seed: int,
+                 address: str | None = None, chains_per_actor: int | str = "auto",
+                 cache_dir: str | os.PathLike | None = None):
+        from envs import make_task
+        from envs.registry import TASK_NAMES
+
+        name = getattr(problem, "name", None)
+        if name not in TASK_NAMES or make_task(name) is not problem:
+            raise ValueError("RayExecutor needs a registered task (envs.make_task(name)): "
+                             f"actors rebuild it by name; got {problem!r}")
+        chain_blocks(1, chains_per_actor, 1)  # reject a bad chains_per_actor before starting anything
+        self._owns_ray = ensure_ray(address) or _started_ray
+        self._task_name, self._method, self._settings, self._seed = name, method, settings, seed
+        self._chains_per_actor = chains_per_actor
+        self._cache_dir = str(cache_dir) if cache_dir is not None else _driver_cache_dir()
+        self._actors: dict[str, list] = {}
+        self._blocks: dict[str, list[tuple[int, int]]] = {}
+        self._shapes: dict[str, tuple[int, ...]] = {}
+        # ray_init_seconds: 0 when Ray was already up (a test session's cluster)
+        self.startup: dict[str, float] = {"ray_init_seconds": _init_seconds if self._owns_ray else 0.0}
+
+    @property
+    def layout(self) -> dict[str, list[tuple[int, int]]]:
+        """Per population, the [start, stop) chain block of each actor."""
+        return dict(self._blocks)
+
+    def set_populations(self, thetas: np.ndarray, phis: np.ndarray) -> None:
+        positions = {"repair": np.asarray(thetas, np.float32), "predict": np.asarray(phis, np.float32)}
+        shapes = {name: p.shape for name, p in positions.items()}
+        if self._actors and shapes == self._shapes:  # same layout: re-seed the running actors
+            ray.get([actor.set_positions.remote(positions[name][a:b])
+                     for name in POPULATIONS
+                     for actor, (a, b) in zip(self._actors[name], self._blocks[name])])
+            return
+        self._kill_actors()
+        start = time.perf_counter()
+        cpus = float(ray.cluster_resources().get("CPU", 1.0))
+        self._blocks = {name: chain_blocks(p.shape[0], self._chains_per_actor, cpus)
+                        for name, p in positions.items()}
+        total = sum(len(b) for b in self._blocks.values())
+        options = {"num_cpus": actor_num_cpus(total, cpus),
+                   "runtime_env": {"env_vars": actor_env_vars()}}
+        for name, pop_id in POPULATIONS.items():
+            self._actors[name] = [
+                ChainActor.options(**options).remote(
+                    self._task_name, self._method, self._settings[name], pop_id, self._seed,
+                    list(range(a, b)), positions[name][a:b], self._cache_dir)
+                for a, b in self._blocks[name]]
+        self._shapes = shapes
+        other = {"repair": ray.put(positions["predict"]), "predict": ray.put(positions["repair"])}
+        reports = ray.get([actor.ready.remote(other[name])
+                           for name in POPULATIONS for actor in self._actors[name]])
+        self.startup.update({
+            "actors": float(total), "actor_num_cpus": options["num_cpus"],
+            "ready_seconds": time.perf_counter() - start,
+            "max_build_seconds": max(r["build_seconds"] for r in reports),
+            "max_first_call_seconds": max(r["first_call_seconds"] for r in reports)})
+
+    def advance(self, population: str, round_index: int, tau: float, stochastic: bool,
+                others: np.ndarray) -> PopulationResult:
+        if population not in self._actors:
+            raise ValueError(f"population must be one of {', '.join(POPULATIONS)} after "
+                             f"set_populations; got {population!r}")
+        start = time.perf_counter()
+        others_ref = ray.put(np.asarray(others, np.float32))  # once, shared by every actor
+        blocks = ray.get([actor.advance.remote(int(round_index), float(tau), bool(stochastic), others_ref)
+                          for actor in self._actors[population]])
+        positions, logdensity, acceptance, nans, grad_norm, seconds = zip(*blocks)
+        result = PopulationResult(
+            positions=np.concatenate(positions), logdensity=np.concatenate(logdensity),
+            acceptance_rate=np.concatenate(acceptance), nan_count=np.concatenate(nans),
+            grad_norm=np.concatenate(grad_norm), compute_seconds=max(seconds))
+        result.overhead_seconds = max(time.perf_counter() - start - result.compute_seconds, 0.0)
+        return result
+
+    def _kill_actors(self) -> None:
+        for actors in self._actors.values():
+            for actor in actors:
+                ray.kill(actor)
+        self._actors.clear()
+
+    def close(self) -> None:
+        global _started_ray
+        if ray.is_initialized():
+            self._kill_actors()
+            if self._owns_ray:
+                ray.shutdown()
+                _started_ray = False
+        self._actors.clear()
+        self._owns_ray = False

@@ -1,0 +1,160 @@
+"""executor=ray: the same chains as executor=local for the same seed, whatever the actor layout.
+
+Each chain's keys come from its global index and its arithmetic is the same in every layout, but
+XLA may vectorise the batched power-flow kernel differently for another number of chains per
+call (a block of 1 or 2 against LocalExecutor's 4), which can change float32 rounding in the
+last bits; results are therefore compared to rtol=1e-5 (about 100 float32 ulps), atol=1e-6.
+MH acceptance rates get atol=1e-4: they are exp of a difference of two log-densities of size
+~1e3, whose float32 rounding (~6e-5 each) passes straight into the rate.
+"""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from pipeline.config import ConfigError, load_config
+from pipeline.coordinator import run_experiment
+
+ray = pytest.importorskip("ray")
+
+from pipeline.ray_executor import actor_num_cpus, chain_blocks  # noqa: E402
+
+SMALL = ["rounds=3", "steps_per_round=2", "quench_rounds=1", "evaluation.test_set_size=32",
+         "tracking.enabled=false", "output.progress=false"]
+RTOL, ATOL = 1e-5, 1e-6
+ACCEPTANCE_ATOL = 1e-4
+
+
+@pytest.fixture(scope="module")
+def project(tmp_path_factory):
+    mp = pytest.MonkeyPatch()
+    root = tmp_path_factory.mktemp("project")
+    mp.setenv("RADIUM_PROJECT_DIR", str(root))
+    yield root
+    mp.undo()
+
+
+@pytest.fixture(scope="module")
+def local_runs(project):
+    """executor=local reference runs, by chain count."""
+    return {n: run_experiment(load_config("power14", SMALL + [f"chains={n}"])) for n in (2, 4)}
+
+
+def _numbers(tree, prefix=""):
+    """Flatten a summary part into {dotted key: number} (lists are indexed)."""
+    if isinstance(tree, dict):
+        return {k: v for key, sub in tree.items() for k, v in _numbers(sub, f"{prefix}{key}.").items()}
+    if isinstance(tree, (list, tuple)):
+        return {k: v for i, sub in enumerate(tree) for k, v in _numbers(sub, f"{prefix}{i}.").items()}
+    return {prefix.rstrip("."): tree}
+
+
+def assert_same_run(got, want):
+    np.testing.assert_allclose(got.final_theta, want.final_theta, rtol=RTOL, atol=ATOL)
+    np.testing.assert_allclose(got.final_phis, want.final_phis, rtol=RTOL, atol=ATOL)
+    assert got.summary["final_policy_chain"] == want.summary["final_policy_chain"]
+    for part in ("initial", "repaired", "failure_set"):
+        g, w = _numbers(got.summary[part]), _numbers(want.summary[part])
+        assert g.keys() == w.keys()
+        for key in w:
+            np.testing.assert_allclose(g[key], w[key], rtol=RTOL, atol=ATOL, err_msg=f"{part}.{key}")
+    g, w = (pd.read_csv(r.run_dir / "rounds.csv") for r in (got, want))
+    assert list(g.columns) == list(w.columns) and len(g) == len(w) == 3
+    for column in w.columns:
+        if not column.startswith("time/"):
+            atol = ACCEPTANCE_ATOL if column.endswith("acceptance_rate") else ATOL
+            np.testing.assert_allclose(g[column].to_numpy(float), w[column].to_numpy(float),
+                                       rtol=RTOL, atol=atol, err_msg=column)
+
+
+@pytest.mark.parametrize("chains,chains_per_actor", [(4, "auto"), (2, 1)])
+def test_ray_matches_local(ray_cluster, local_runs, chains, chains_per_actor):
+    config = load_config("power14", SMALL + [f"chains={chains}", "executor=ray",
+                                             f"ray.chains_per_actor={chains_per_actor}"])
+    result = run_experiment(config)
+    assert result.summary["executor"] == "ray"
+    assert json.loads((result.run_dir / "summary.json").read_text())["config"]["ray"] == {
+        "address": None, "chains_per_actor": chains_per_actor}
+    assert_same_run(result, local_runs[chains])
+    assert ray.is_initialized()  # the session's cluster is not the executor's to shut down
+
+
+def test_executor_layout_and_startup(ray_cluster, local_runs):
+    """Uneven blocks [0, 3) + [3, 4); one advance per population equals LocalExecutor's."""
+    from envs import make_task
+    from pipeline.coordinator import round_settings
+    from pipeline.executor import LocalExecutor, make_executor
+    from radium_core.methods import get_method
+
+    config = load_config("power14", SMALL + ["chains=4", "executor=ray", "ray.chains_per_actor=3"])
+    task, method = make_task("power14"), get_method("r1")
+    rng = np.random.default_rng(0)
+    thetas = local_runs[4].final_theta[None] + 1e-3 * rng.standard_normal((4, 32)).astype(np.float32)
+    phis = local_runs[4].final_phis
+    executor = make_executor("ray", task, method, round_settings(config), 0, ray_config=config.ray)
+    local = LocalExecutor(task, method, round_settings(config), 0)
+    try:
+        executor.set_populations(thetas, phis)
+        local.set_populations(thetas, phis)
+        assert executor.layout == {"repair": [(0, 3), (3, 4)], "predict": [(0, 3), (3, 4)]}
+        assert executor.startup["actors"] == 4 and executor.startup["actor_num_cpus"] == 0.5
+        assert executor.startup["ready_seconds"] > 0
+        for population, others in (("repair", phis), ("predict", thetas)):
+            got = executor.advance(population, 2, 0.5, True, others)
+            want = local.advance(population, 2, 0.5, True, others)
+            for field in ("positions", "logdensity", "acceptance_rate", "nan_count", "grad_norm"):
+                atol = ACCEPTANCE_ATOL if field == "acceptance_rate" else ATOL
+                np.testing.assert_allclose(getattr(got, field), getattr(want, field),
+                                           rtol=RTOL, atol=atol, err_msg=f"{population} {field}")
+            assert got.compute_seconds > 0 and got.overhead_seconds >= 0
+    finally:
+        executor.close()
+        local.close()
+    assert ray.is_initialized()
+
+
+def test_chain_blocks_rule():
+    assert chain_blocks(4, 1, 2) == [(0, 1), (1, 2), (2, 3), (3, 4)]
+    assert chain_blocks(5, 2, 2) == [(0, 2), (2, 4), (4, 5)]
+    assert chain_blocks(10, "auto", 2) == [(0, 10)]  # 2 cores: one actor per population
+    assert chain_blocks(10, "auto", 8) == [(0, 3), (3, 6), (6, 8), (8, 10)]  # floor(8 / 2) actors
+    assert chain_blocks(3, "auto", 16) == [(0, 1), (1, 2), (2, 3)]  # never more actors than chains
+    assert chain_blocks(3, "auto", 1) == [(0, 3)]
+    with pytest.raises(ValueError, match="positive integer or 'auto'"):
+        chain_blocks(4, 0, 2)
+    assert actor_num_cpus(2, 2.0) == 1.0 and actor_num_cpus(8, 2.0) == 0.25
+    assert actor_num_cpus(3, 2.0) == 0.6666
+
+
+def test_ray_executor_needs_a_registered_task():
+    from pipeline.ray_executor import RayExecutor
+
+    with pytest.raises(ValueError, match="registered task"):
+        RayExecutor(object(), None, {}, 0)
+
+
+@pytest.mark.parametrize("value,expected", [("auto", "auto"), ("1", 1), ("16", 16)])
+def test_config_chains_per_actor(value, expected):
+    config = load_config("power14", ["executor=ray", f"ray.chains_per_actor={value}"])
+    assert config.executor == "ray" and config.ray.chains_per_actor == expected
+    assert load_config("power14").ray.chains_per_actor == "auto"
+    assert load_config("power14").executor == "local"
+
+
+@pytest.mark.parametrize("override,fragment", [
+    ("ray.chains_per_actor=0", "ray.chains_per_actor must be a positive integer or 'auto', got 0"),
+    ("ray.chains_per_actor=-2", "ray.chains_per_actor must be a positive integer or 'auto'"),
+    ("ray.chains_per_actor=2.5", "ray.chains_per_actor must be a positive integer or 'auto'"),
+    ("ray.chains_per_actor=true", "ray.chains_per_actor must be a positive integer or 'auto'"),
+    ("ray.chains_per_actor=many", "ray.chains_per_actor must be a positive integer or 'auto'"),
+    ("ray.address=3", "ray.address must be a string"),
+    ("ray.workers=2", "unknown config key ray.workers"),
+    ("executor=dask", "executor must be one of local, ray"),
+])
+def test_config_rejects_bad_ray_values(override, fragment):
+    with pytest.raises(ConfigError, match=fragment.replace("(", r"\(").replace(")", r"\)")):
+        load_config("power14", [override])
