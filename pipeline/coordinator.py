@@ -179,6 +179,9 @@ def run_experiment(config: ExperimentConfig, run_id: str | None = None, console=
     status = "FAILED"
     try:
         executor.set_populations(thetas, phis)
+        startup = getattr(executor, "startup", None) or {}  # RayExecutor: actor start-up timings
+        tracker.log_metrics({f"time/startup/{k}": v for k, v in startup.items()
+                             if isinstance(v, (int, float))}, step=0)
         _, initial_costs = evaluator.costs(thetas[0], phis, test_phis)
         _check_finite(task.name, "test-set cost of the initial policy", initial_costs, 0)
         initial = evaluator.statistics(initial_costs, "test")
@@ -255,4 +258,5 @@ def _population_metrics(prefix: str, res) -> dict[str, float]:
             f"{prefix}/max_logdensity": float(np.max(res.logdensity)),
             f"{prefix}/grad_norm": float(np.mean(res.grad_norm)),
             f"{prefix}/nan_count": float(np.sum(res.nan_count)),
-            f"time/{prefix}_compute_seconds": res.compute_seconds}
+            f"time/{prefix}_compute_seconds": res.compute_seconds,
+            f"time/{prefix}_overhead_seconds": res.overhead_seconds}
