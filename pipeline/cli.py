@@ -33,8 +33,14 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
-    overrides = list(args.overrides)
+    parser = build_parser()
+    # key=value overrides may come after options too (`experiment power57 --seed 3 rounds=5`),
+    # which a plain nargs="*" positional does not accept: collect those leftovers here.
+    args, extra = parser.parse_known_args(argv)
+    unknown = [e for e in extra if e.startswith("-") or "=" not in e]
+    if unknown:
+        parser.error(f"unrecognized arguments: {' '.join(unknown)}")
+    overrides = list(args.overrides) + [e for e in extra if e not in unknown]
     if args.method is not None:
         overrides.append(f"method={args.method}")
     if args.seed is not None:

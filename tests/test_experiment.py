@@ -89,6 +89,16 @@ def test_cli_bad_input_exits_before_work(isolated_project, capsys):
     assert not (isolated_project / "runs").exists() and not (isolated_project / "mlflow.db").exists()
     with pytest.raises(SystemExit):
         main(["experiment", "power14", "--method", "sgd"])
+    with pytest.raises(SystemExit):
+        main(["experiment", "power14", "--seed", "3", "--frobnicate"])
+
+
+def test_cli_overrides_after_options(capsys):
+    # the Makefile's order: `experiment TASK --method M --seed S --executor E ARGS`
+    assert main(["experiment", "power57", "--method", "r0", "--seed", "3", "--executor", "local",
+                 "rounds=5", "--print-config"]) == 0
+    out = capsys.readouterr().out
+    assert "rounds: 5" in out and "method: r0" in out and "seed: 3" in out
 
 
 @pytest.mark.parametrize("method", ["r0", "gd_a", "gd_r", "l2c"])
