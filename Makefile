@@ -8,14 +8,19 @@ METHOD ?=
 SEED ?=
 EXECUTOR ?=
 ARGS ?=
+RESUME ?=
+METHODS ?= r1,r0,gd_a,gd_r,l2c
+SEEDS ?= 0,1,2,3
 MLFLOW_PORT ?= 5000
 
-.PHONY: setup test experiment bench mlflow-ui clean help
+.PHONY: setup test experiment sweep bench mlflow-ui clean help
 
 help:
 	@echo "make setup                      one virtual environment (.venv) with pinned dependencies"
 	@echo "make test                       the whole test suite"
-	@echo "make experiment TASK=power57    run RADIUM (METHOD=r1|r0|gd_a|gd_r|l2c SEED=0 EXECUTOR=local ARGS='rounds=5')"
+	@echo "make experiment TASK=power57    run RADIUM (METHOD=r1|r0|gd_a|gd_r|l2c SEED=0 EXECUTOR=ray|local ARGS='rounds=5')"
+	@echo "make experiment TASK=power57 RESUME=<run_id>   continue an interrupted run from its last round"
+	@echo "make sweep TASK=power14 METHODS=r1,r0,gd_a,gd_r,l2c SEEDS=0,1,2,3   the method x seed grid on Ray"
 	@echo "make bench                      benchmarks (power flow throughput, end-to-end run)"
 	@echo "make mlflow-ui                  the MLflow dashboard on http://127.0.0.1:$(MLFLOW_PORT)"
 
@@ -33,8 +38,12 @@ test: setup
 
 experiment: setup
 	$(PY) -m pipeline experiment $(TASK) \
+		$(if $(RESUME),--resume $(RESUME)) \
 		$(if $(METHOD),--method $(METHOD)) $(if $(SEED),--seed $(SEED)) \
 		$(if $(EXECUTOR),--executor $(EXECUTOR)) $(ARGS)
+
+sweep: setup
+	$(PY) -m pipeline sweep $(TASK) --methods $(METHODS) --seeds $(SEEDS) $(ARGS)
 
 bench: setup
 	$(PY) benchmarks/bench_powerflow.py

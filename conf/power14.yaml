@@ -27,4 +27,5 @@ evaluation:
   test_every: 1
 ray:                  # executor=ray only
   address: null       # null: $RAY_ADDRESS if set, else start a local Ray on this machine's cores
-  chains_per_actor: auto  # n chains per actor, or auto: max(1, floor(CPUs / 2)) actors per population
+  chains_per_actor: auto  # n chains per actor (1: one actor per chain), or auto: min(chains, CPUs) actors per population
+  max_restarts: 3     # actor deaths survived (restart, re-seed from the last round, run it again)

@@ -29,6 +29,9 @@ def build_parser() -> argparse.ArgumentParser:
     exp.add_argument("--no-progress", action="store_true", help="no per-round progress display")
     exp.add_argument("--print-config", action="store_true",
                      help="print the validated config and exit")
+    exp.add_argument("--resume", metavar="RUN_ID",
+                     help="continue the interrupted run runs/TASK/RUN_ID from its last completed "
+                          "round, with its own config (overrides: executor, ray.*, output.progress)")
     return parser
 
 
@@ -51,6 +54,23 @@ def main(argv: list[str] | None = None) -> int:
         overrides.append("tracking.enabled=false")
     if args.no_progress:
         overrides.append("output.progress=false")
+    from pipeline.checkpoint import CheckpointError
+    from pipeline.coordinator import Interrupted
+
+    if args.resume:
+        if args.method is not None or args.seed is not None or args.config is not None:
+            parser.error("--resume continues a run with its own config: no --method, --seed or --config")
+        from pipeline.coordinator import resume_experiment
+
+        try:
+            resume_experiment(args.resume, overrides, task=args.task)
+        except (ConfigError, CheckpointError) as err:
+            print(f"error: {err}", file=sys.stderr)
+            return 2
+        except Interrupted as err:
+            print(f"interrupted: {err}", file=sys.stderr)
+            return 130
+        return 0
     try:
         config = load_config(args.task, overrides, path=args.config)
     except ConfigError as err:
@@ -65,8 +85,11 @@ def main(argv: list[str] | None = None) -> int:
 
     try:
         run_experiment(config)
+    except Interrupted as err:
+        print(f"interrupted: {err}", file=sys.stderr)
+        return 130
     except KeyboardInterrupt:
-        print("interrupted", file=sys.stderr)
+        print("interrupted before the first round was checkpointed", file=sys.stderr)
         return 130
     return 0
 

@@ -95,10 +95,15 @@ class RayConfig:
 
     address: Optional[str] = None  # a running cluster; null: $RAY_ADDRESS, else a new local Ray
     # chains per ChainActor: n >= 1 (1 = one actor per chain), or "auto": each population's
-    # chains packed onto max(1, floor(cluster CPUs / 2)) actors (one per population on 2 cores)
+    # chains spread over min(chains, cluster CPUs) actors (2 per population on 2 cores)
     chains_per_actor: PositiveIntOrAuto = "auto"
+    # actor failures (process deaths) a run survives: Ray restarts the actor, the coordinator
+    # re-seeds it from the last completed round and runs that round again
+    max_restarts: int = 3
 
     def validate(self, prefix: str) -> None:
+        if self.max_restarts < 0:
+            raise ConfigError(f"{prefix}.max_restarts must be an integer >= 0, got {self.max_restarts!r}")
         if self.address is not None and not self.address.strip():
             raise ConfigError(f"{prefix}.address must be null or a Ray address such as "
                               f"'ray://host:10001' or 'auto', got {self.address!r}")
@@ -127,10 +132,10 @@ class ExperimentConfig:
     ray: RayConfig = field(default_factory=RayConfig)
 
     def validate(self) -> "ExperimentConfig":
-        from envs.registry import TASK_NAMES
+        from envs.registry import task_names
 
-        if self.task not in TASK_NAMES:
-            raise ConfigError(f"task must be one of {', '.join(TASK_NAMES)}; got {self.task!r}")
+        if self.task not in task_names():
+            raise ConfigError(f"task must be one of {', '.join(task_names())}; got {self.task!r}")
         if self.method not in METHOD_NAMES:
             raise ConfigError(f"method must be one of {', '.join(METHOD_NAMES)}; got {self.method!r}")
         if self.executor not in EXECUTOR_NAMES:
@@ -275,13 +280,13 @@ def config_path(task: str) -> Path:
 def load_config(task: str, overrides: list[str] | tuple[str, ...] = (),
                 path: str | Path | None = None) -> ExperimentConfig:
     """Read conf/<task>.yaml (or `path`), apply `key=value` overrides, type-check and validate."""
-    from envs.registry import TASK_NAMES
+    from envs.registry import task_names
 
     file = Path(path) if path is not None else config_path(task)
     if not file.exists():
         known = sorted(p.stem for p in CONF_DIR.glob("*.yaml"))
-        if path is None and task not in TASK_NAMES:
-            raise ConfigError(f"unknown task {task!r}; known tasks: {', '.join(TASK_NAMES)}")
+        if path is None and task not in task_names():
+            raise ConfigError(f"unknown task {task!r}; known tasks: {', '.join(task_names())}")
         raise ConfigError(f"no config file {file}; configs in {CONF_DIR}: {', '.join(known)}")
     try:
         data = yaml.safe_load(file.read_text()) or {}

@@ -135,8 +135,49 @@ def _check_finite(task_name: str, what: str, values: np.ndarray, round_index: in
                               f"(entries {idx}); the task's cost and priors must stay finite")
 
 
-def run_experiment(config: ExperimentConfig, run_id: str | None = None, console=None) -> RunResult:
-    """Run one experiment end to end and write runs/<task>/<run_id>/."""
+def run_dir_for(config: ExperimentConfig, run_id: str) -> Path:
+    runs_dir = Path(config.output.runs_dir)
+    return (runs_dir if runs_dir.is_absolute() else project_dir() / runs_dir) / config.task / run_id
+
+
+# Fields a resumed run may change: where and how it runs, never what it computes.
+RESUME_OVERRIDABLE = ("executor", "ray.", "output.progress", "tracking.uri")
+
+
+def resume_experiment(run_id: str, overrides: tuple[str, ...] | list[str] = (), task: str | None = None,
+                      console=None) -> RunResult:
+    """Continue run `run_id` from its last checkpointed round, into the same MLflow run.
+
+    The config is the run's own (from its checkpoint); only where it runs may be overridden
+    (RESUME_OVERRIDABLE), so the result equals that of an uninterrupted run.
+    """
+    from pipeline.checkpoint import CheckpointError, find_run_dir, load_checkpoint
+    from pipeline.config import ConfigError, _set_dotted, config_from_dict, parse_override
+
+    runs_dir = Path(ExperimentConfig(task="power14").output.runs_dir)
+    root = runs_dir if runs_dir.is_absolute() else project_dir() / runs_dir
+    run_dir = find_run_dir(root, run_id, task)
+    if (run_dir / "summary.json").exists():
+        raise CheckpointError(f"resume: run {run_id} already finished ({run_dir / 'summary.json'})")
+    checkpoint = load_checkpoint(run_dir)
+    data = dict(checkpoint.config)
+    for text in overrides:
+        key, value = parse_override(text)
+        if not any(key == f or (f.endswith(".") and key.startswith(f)) for f in RESUME_OVERRIDABLE):
+            raise ConfigError(f"resume: {key} cannot change when resuming (the result would differ "
+                              f"from the interrupted run's); allowed: {', '.join(RESUME_OVERRIDABLE)}")
+        _set_dotted(data, key, value)
+    config = config_from_dict(data)
+    return run_experiment(config, run_id=run_id, console=console, checkpoint=checkpoint)
+
+
+def run_experiment(config: ExperimentConfig, run_id: str | None = None, console=None,
+                   checkpoint=None) -> RunResult:
+    """Run one experiment end to end and write runs/<task>/<run_id>/ (checkpointed every round).
+
+    With `checkpoint` (pipeline.checkpoint.Checkpoint, see resume_experiment) the run continues
+    after the checkpoint's round instead of starting over.
+    """
     wall_start = time.perf_counter()
     from pipeline.executor import make_executor, prepare_executor
 
@@ -145,6 +186,7 @@ def run_experiment(config: ExperimentConfig, run_id: str | None = None, console=
     from rich.console import Console
 
     from envs import make_task
+    from pipeline.checkpoint import Checkpoint, save_checkpoint
     from pipeline.outputs import write_run_outputs
     from pipeline.progress import RoundDisplay, print_summary
     from pipeline.tracking import make_tracker
@@ -155,46 +197,71 @@ def run_experiment(config: ExperimentConfig, run_id: str | None = None, console=
     console = console or Console(stderr=True)
     task = make_task(config.task)
     method = get_method(config.method)._replace(quench_dps_only=config.quench_dps_only)
-    run_id = run_id or new_run_id()
-    runs_dir = Path(config.output.runs_dir)
-    run_dir = (runs_dir if runs_dir.is_absolute() else project_dir() / runs_dir) / config.task / run_id
+    run_id = checkpoint.run_id if checkpoint is not None else (run_id or new_run_id())
+    run_dir = run_dir_for(config, run_id)
 
     keys = init_keys(config.seed)
-    thetas = np.asarray(task.init_theta(keys.init_theta, config.chains), np.float32)
-    phis = np.asarray(task.sample_phi(keys.init_phi, config.chains), np.float32)
     test_phis = np.asarray(task.sample_phi(keys.test_set, config.evaluation.test_set_size), np.float32)
-
     evaluator = PolicyEvaluator(task, config.chains, test_phis.shape[0])  # compiles in background
+    if checkpoint is None:
+        state = Checkpoint(
+            round_index=0, best_chain=0, initial={}, repaired={}, history=[],
+            config=config.to_dict(), run_id=run_id,
+            thetas=np.asarray(task.init_theta(keys.init_theta, config.chains), np.float32),
+            phis=np.asarray(task.sample_phi(keys.init_phi, config.chains), np.float32),
+            theta_logdensity=np.full(config.chains, -np.inf, np.float32),
+            phi_logdensity=np.full(config.chains, -np.inf, np.float32))
+    else:
+        state = checkpoint
+        state.config = config.to_dict()
+    previous_seconds = state.elapsed_seconds
+
     experiment = config.tracking.experiment or f"radium-{config.task}"
     tracker = make_tracker(config.tracking.enabled, config.tracking.uri, experiment, run_id,
                            tags={"task": config.task, "method": config.method,
                                  "seed": str(config.seed), "radium.run_id": run_id,
-                                 "executor": config.executor})
-    tracker.log_params({**config.flat_params(), "task.theta_dim": task.theta_dim,
-                        "task.phi_dim": task.phi_dim, "task.failure_level": task.failure_level,
-                        **{f"method.{k}": v for k, v in method._asdict().items()},
-                        "sample_budget": config.rounds * config.steps_per_round * config.chains})
+                                 "executor": config.executor},
+                           resume_run_id=state.mlflow_run_id if checkpoint is not None else None)
+    state.mlflow_run_id = tracker.run_id
+    if checkpoint is None:
+        tracker.log_params({**config.flat_params(), "task.theta_dim": task.theta_dim,
+                            "task.phi_dim": task.phi_dim, "task.failure_level": task.failure_level,
+                            **{f"method.{k}": v for k, v in method._asdict().items()},
+                            "sample_budget": config.rounds * config.steps_per_round * config.chains})
+    else:
+        tracker.set_tags({"resumed_from_round": str(state.round_index), "executor": config.executor})
     executor = make_executor(config.executor, task, method, round_settings(config), config.seed,
                              ray_config=config.ray)
     status = "FAILED"
+    first_round = state.round_index + 1
+
+    def save(round_index: int) -> None:
+        state.round_index = round_index
+        state.elapsed_seconds = previous_seconds + time.perf_counter() - wall_start
+        state.extra["actor_restarts"] = int(getattr(executor, "restarts", 0))
+        save_checkpoint(run_dir, state)
+
     try:
-        executor.set_populations(thetas, phis)
+        executor.set_populations(state.thetas, state.phis, state_round=state.round_index)
         startup = getattr(executor, "startup", None) or {}  # RayExecutor: actor start-up timings
         tracker.log_metrics({f"time/startup/{k}": v for k, v in startup.items()
-                             if isinstance(v, (int, float))}, step=0)
-        _, initial_costs = evaluator.costs(thetas[0], phis, test_phis)
-        _check_finite(task.name, "test-set cost of the initial policy", initial_costs, 0)
-        initial = evaluator.statistics(initial_costs, "test")
-        tracker.log_metrics(_prefixed("test", initial), step=0)
+                             if isinstance(v, (int, float))}, step=state.round_index)
+        if checkpoint is None:
+            _, initial_costs = evaluator.costs(state.thetas[0], state.phis, test_phis)
+            _check_finite(task.name, "test-set cost of the initial policy", initial_costs, 0)
+            state.initial = state.repaired = evaluator.statistics(initial_costs, "test")
+            save(0)
+            tracker.log_metrics(_prefixed("test", state.initial), step=0)
+        else:  # rounds checkpointed but not logged before the interruption
+            logged = tracker.last_step("tau")
+            for row in state.history:
+                if row["round"] > logged:
+                    tracker.log_metrics({k: v for k, v in row.items() if k != "round"}, step=row["round"])
 
-        theta_logdensity = np.full(config.chains, -np.inf, np.float32)
-        phi_logdensity = np.full(config.chains, -np.inf, np.float32)
-        best = 0
-        history: list[dict[str, float]] = []
-        repaired = initial
         with RoundDisplay(config.rounds, f"{config.task}/{config.method}",
-                          enabled=config.output.progress, console=console) as display:
-            for i in range(1, config.rounds + 1):
+                          enabled=config.output.progress, console=console,
+                          first_round=first_round) as display:
+            for i in range(first_round, config.rounds + 1):
                 round_start = time.perf_counter()
                 schedule = round_schedule(method, i, config.rounds, config.quench_rounds,
                                           config.tempering_alpha)
@@ -204,52 +271,66 @@ def run_experiment(config: ExperimentConfig, run_id: str | None = None, console=
                 m: dict[str, float] = {"tau": tau, "repair/noise": float(repair_noise),
                                        "predict/noise": float(predict_noise)}
                 if method.repair:
-                    res = executor.advance("repair", i, tau, repair_noise, phis)
+                    res = executor.advance("repair", i, tau, repair_noise, state.phis)
                     _check_finite(task.name, "repair log-density", res.logdensity, i)
-                    thetas, theta_logdensity = res.positions, res.logdensity
+                    state.thetas, state.theta_logdensity = res.positions, res.logdensity
                     m.update(_population_metrics("repair", res))
                 if method.predict:
-                    res = executor.advance("predict", i, tau, predict_noise, thetas)
+                    res = executor.advance("predict", i, tau, predict_noise, state.thetas)
                     _check_finite(task.name, "failure log-density", res.logdensity, i)
-                    phis, phi_logdensity = res.positions, res.logdensity
+                    state.phis, state.phi_logdensity = res.positions, res.logdensity
                     m.update(_population_metrics("predict", res))
-                best = int(np.argmax(theta_logdensity)) if method.repair else 0
+                best = int(np.argmax(state.theta_logdensity)) if method.repair else 0
+                state.best_chain = best
                 eval_start = time.perf_counter()
-                failure_costs, test_costs = evaluator.costs(thetas[best], phis, test_phis)
+                failure_costs, test_costs = evaluator.costs(state.thetas[best], state.phis, test_phis)
                 m.update(_prefixed("predicted", evaluator.statistics(failure_costs, "failure")))
                 if i % config.evaluation.test_every == 0 or i == config.rounds:
                     _check_finite(task.name, "test-set cost", test_costs, i)
-                    repaired = evaluator.statistics(test_costs, "test")
-                    m.update(_prefixed("test", repaired))
+                    state.repaired = evaluator.statistics(test_costs, "test")
+                    m.update(_prefixed("test", state.repaired))
                 m["best_chain"] = best
+                m["faults/actor_restarts"] = float(getattr(executor, "restarts", 0))
                 m["time/evaluation_seconds"] = time.perf_counter() - eval_start
                 m["time/round_seconds"] = time.perf_counter() - round_start
+                state.history.append({"round": i, **m})
+                save(i)  # checkpoint first: a round in MLflow is always a round on disk
                 tracker.log_metrics(m, step=i)
-                history.append({"round": i, **m})
                 display.round_done(i, m)
 
-        final_theta = thetas[best]
-        failure_costs, _ = evaluator.costs(final_theta, phis, test_phis)
-        wall = time.perf_counter() - wall_start
+        best = state.best_chain
+        final_theta = state.thetas[best]
+        failure_costs, _ = evaluator.costs(final_theta, state.phis, test_phis)
+        wall = previous_seconds + time.perf_counter() - wall_start
         summary = write_run_outputs(
             run_dir=run_dir, run_id=run_id, config=config, task=task, method=method,
-            initial=initial, repaired=repaired, final_theta=final_theta, best_chain=best,
-            phis=phis, phi_logdensity=phi_logdensity, failure_costs=failure_costs,
-            history=history, wall_time=wall, tracker=tracker, experiment=experiment)
-        tracker.log_metrics({**_prefixed("final/initial", initial),
-                             **_prefixed("final/repaired", repaired),
+            initial=state.initial, repaired=state.repaired, final_theta=final_theta,
+            best_chain=best, phis=state.phis, phi_logdensity=state.phi_logdensity,
+            failure_costs=failure_costs, history=state.history, wall_time=wall, tracker=tracker,
+            experiment=experiment, resumed_from=first_round - 1 if checkpoint is not None else None)
+        tracker.log_metrics({**_prefixed("final/initial", state.initial),
+                             **_prefixed("final/repaired", state.repaired),
                              "final/wall_time_seconds": wall,
                              "final/predicted_failures": float((failure_costs > task.failure_level).sum())})
         tracker.log_artifacts(run_dir)
         status = "FINISHED"
         print_summary(console, summary)
-        return RunResult(run_id, run_dir, summary, final_theta, phis)
+        return RunResult(run_id, run_dir, summary, final_theta, state.phis)
     except KeyboardInterrupt:
         status = "KILLED"
-        raise
+        raise Interrupted(run_id, config.task, state.round_index) from None
     finally:
         executor.close()
         tracker.end(status)
+
+
+class Interrupted(KeyboardInterrupt):
+    """Ctrl-C during a run: the actors are stopped and the last completed round is checkpointed."""
+
+    def __init__(self, run_id: str, task: str, round_index: int):
+        super().__init__(f"run {run_id} interrupted after round {round_index}; continue it with "
+                         f"`make experiment TASK={task} RESUME={run_id}`")
+        self.run_id, self.task, self.round_index = run_id, task, round_index
 
 
 def _population_metrics(prefix: str, res) -> dict[str, float]:

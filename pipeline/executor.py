@@ -35,8 +35,8 @@ class PopulationResult:
 
 
 class ChainExecutor(Protocol):
-    def set_populations(self, thetas: np.ndarray, phis: np.ndarray) -> None:
-        """Place (or re-seed) all chains at these positions."""
+    def set_populations(self, thetas: np.ndarray, phis: np.ndarray, state_round: int = 0) -> None:
+        """Place (or re-seed) all chains at these positions: the state after round `state_round`."""
 
     def advance(self, population: str, round_index: int, tau: float, stochastic: bool,
                 others: np.ndarray) -> PopulationResult:
@@ -59,9 +59,9 @@ def jitted_population_update(problem, method: Method, settings: RoundSettings, p
     """jax.jit(make_population_update(...)), shared by every run in this process for a registered task
     (so repeated runs, e.g. tests or sweeps, trace and compile once)."""
     from envs import make_task
-    from envs.registry import TASK_NAMES
+    from envs.registry import task_names
 
-    if getattr(problem, "name", None) in TASK_NAMES and make_task(problem.name) is problem:
+    if getattr(problem, "name", None) in task_names() and make_task(problem.name) is problem:
         return _jitted_update(problem.name, method, settings, population)
     import jax
 
@@ -78,7 +78,7 @@ class LocalExecutor:
         self._updates: dict = {}  # compiled for the current shapes by set_populations
         self._positions: dict[str, np.ndarray] = {}
 
-    def set_populations(self, thetas: np.ndarray, phis: np.ndarray) -> None:
+    def set_populations(self, thetas: np.ndarray, phis: np.ndarray, state_round: int = 0) -> None:
         self._positions = {"repair": np.asarray(thetas, np.float32),
                            "predict": np.asarray(phis, np.float32)}
         self._compile(self._positions["repair"], self._positions["predict"])
@@ -142,5 +142,6 @@ def make_executor(name: str, problem, method: Method, settings: dict[str, RoundS
 
         return RayExecutor(problem, method, settings, seed,
                            address=getattr(ray_config, "address", None),
-                           chains_per_actor=getattr(ray_config, "chains_per_actor", "auto"))
+                           chains_per_actor=getattr(ray_config, "chains_per_actor", "auto"),
+                           max_restarts=getattr(ray_config, "max_restarts", 3))
     raise ValueError(f"executor must be one of: local, ray; got {name!r}")

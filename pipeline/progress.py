@@ -17,14 +17,17 @@ class RoundDisplay:
     """A rich progress bar whose description carries the round's key figures."""
 
     def __init__(self, total_rounds: int, title: str, enabled: bool = True,
-                 console: Console | None = None):
+                 console: Console | None = None, first_round: int = 1):
         self.console = console or Console(stderr=True)
         self.enabled = enabled
         self._progress = Progress(TextColumn("[bold]{task.fields[title]}"), BarColumn(),
                                   MofNCompleteColumn(), TimeElapsedColumn(),
                                   TextColumn("{task.description}"), console=self.console,
                                   disable=not enabled, transient=False)
-        self._task = self._progress.add_task("compiling...", total=total_rounds, title=title)
+        self._task = self._progress.add_task("compiling..." if first_round == 1 else
+                                             f"resuming at round {first_round}...",
+                                             total=total_rounds, title=title,
+                                             completed=first_round - 1)
 
     def __enter__(self):
         self._progress.__enter__()

@@ -12,18 +12,28 @@ so any layout gives the same chains as LocalExecutor, up to float round-off.
 Layout (`ray.chains_per_actor`):
 * an integer c >= 1: blocks of c chains (the last block may be smaller), ceil(n / c) actors per
   population; c = 1 is one actor per chain.
-* "auto": each population's n chains split as evenly as possible over
-  min(n, max(1, floor(cluster CPUs / 2))) actors: the two populations run one after the other
-  but share the cluster, so each gets half of it (on a 2-core laptop: 1 actor per population,
-  i.e. LocalExecutor's vectorised batch in a worker process).
+* "auto": each population's n chains split as evenly as possible over min(n, cluster CPUs)
+  actors. The populations take turns (repair, then predict against the new policies), so while
+  one population runs it has every CPU: on a 2-core laptop, 2 actors of 5 chains per population,
+  each on its own core (one XLA process keeps one core busy for these kernels), 4 processes.
+  On a cluster with a CPU per chain this is one chain per actor.
 
-Each actor asks for 1 CPU, or cluster CPUs / actors when a layout has more actors than CPUs (so
-a chains_per_actor=1 layout still schedules on a laptop, oversubscribed), and runs with XLA's
-CPU thread pool reduced (ACTOR_XLA_FLAGS) and the driver's JAX persistent compilation cache.
+Each actor asks for 1 CPU, or cluster CPUs / actors when a layout has more actors than CPUs (the
+idle population's actors do not compute), and runs with XLA's CPU thread pool reduced
+(ACTOR_XLA_FLAGS) and the driver's JAX persistent compilation cache. One actor per distinct
+kernel (population, block size) compiles first; the others then load that kernel from the cache.
+
+Faults: an actor that dies (killed, out of memory) is restarted by Ray (`ray.max_restarts`) and
+re-seeded by the driver with its chains' positions after the last completed round; the round is
+then run again with the same keys, so the result equals an undisturbed run's. Each actor knows
+the round its positions belong to, so a restarted actor (back at its constructor's positions) is
+detected rather than trusted. An exception inside an actor (the task's simulation raising) ends
+the run with ChainActorError naming the task, population, chains and round.
 """
 
 from __future__ import annotations
 
+import logging
 import math
 import os
 import time
@@ -41,6 +51,7 @@ from radium_core.rounds import RoundSettings
 ACTOR_XLA_FLAGS = "--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1"
 OBJECT_STORE_BYTES = 256 * 1024**2  # positions and per-chain figures only: small and fixed
 
+log = logging.getLogger(__name__)
 _started_ray = False  # whether this process's ray.init came from ensure_ray
 _init_seconds = 0.0  # how long that ray.init took
 
@@ -74,12 +85,20 @@ def ensure_ray(address: str | None = None) -> bool:
     return True
 
 
+class ChainActorError(RuntimeError):
+    """A chain actor failed for a reason a restart cannot fix (the task raised, or restarts ran out)."""
+
+
+class ChainStateLost(RuntimeError):
+    """Raised by an actor whose chain positions are not those of the round the driver expects."""
+
+
 def chain_blocks(num_chains: int, chains_per_actor: int | str, cluster_cpus: float) -> list[tuple[int, int]]:
     """Contiguous [start, stop) chain blocks of one population, one per actor (see the module doc)."""
     if num_chains < 1:
         raise ValueError(f"a population needs at least one chain, got {num_chains}")
     if chains_per_actor == "auto":
-        actors = min(num_chains, max(1, int(cluster_cpus) // 2))
+        actors = min(num_chains, max(1, int(cluster_cpus)))
         size, extra = divmod(num_chains, actors)  # the first `extra` blocks get one more chain
         bounds = np.cumsum([0] + [size + (i < extra) for i in range(actors)])
         return [(int(a), int(b)) for a, b in zip(bounds[:-1], bounds[1:])]
@@ -99,6 +118,7 @@ def actor_env_vars() -> dict[str, str]:
     """Environment of every chain actor, fixed before its first `import jax`."""
     env = {k: v for k, v in os.environ.items() if k.startswith("JAX_")}  # e.g. JAX_ENABLE_X64
     env["XLA_FLAGS"] = f"{os.environ.get('XLA_FLAGS', '')} {ACTOR_XLA_FLAGS}".strip()
+    env.update({k: v for k, v in os.environ.items() if k.startswith("RADIUM_")})  # e.g. task plugins
     env["RADIUM_PROJECT_DIR"] = str(project_dir())
     return env
 
@@ -115,7 +135,8 @@ class ChainActor:
     """A contiguous block of one population's chains and the jitted K-step update that moves them."""
 
     def __init__(self, task_name: str, method: Method, settings: RoundSettings, population: int,
-                 seed: int, chain_indices: Sequence[int], positions: np.ndarray, cache_dir: str):
+                 seed: int, chain_indices: Sequence[int], positions: np.ndarray, state_round: int,
+                 cache_dir: str):
         start = time.perf_counter()
         from pipeline.runtime import configure_jax
 
@@ -123,18 +144,23 @@ class ChainActor:
         from envs import make_task
         from pipeline.executor import jitted_population_update
 
+        self._task_name = task_name
         self._update = jitted_population_update(make_task(task_name), method, settings, population)
         self._population = population
         self._seed = seed
         self._indices = np.asarray(chain_indices, np.int64)
-        self.set_positions(positions)
+        self.set_positions(positions, state_round)
         self._build_seconds = time.perf_counter() - start
 
-    def set_positions(self, positions: np.ndarray) -> None:
+    def set_positions(self, positions: np.ndarray, state_round: int) -> None:
+        """Place the chains at `positions`, the state after round `state_round` (0: initial)."""
         positions = np.array(positions, np.float32)  # a private, writable copy
         if positions.shape[0] != self._indices.shape[0]:
             raise ValueError(f"actor holds {self._indices.shape[0]} chains, got {positions.shape[0]} positions")
-        self._positions = positions
+        self._positions, self._state_round = positions, int(state_round)
+
+    def pid(self) -> int:
+        return os.getpid()
 
     def _run(self, round_index: int, tau: float, stochastic: bool, others: np.ndarray):
         import jax
@@ -153,29 +179,36 @@ class ChainActor:
         _, _, _, seconds = self._run(0, 1.0, True, others)
         return {"build_seconds": self._build_seconds, "first_call_seconds": seconds}
 
-    def advance(self, round_index: int, tau: float, stochastic: bool, others: np.ndarray):
+    def advance(self, round_index: int, state_round: int, tau: float, stochastic: bool,
+                others: np.ndarray):
+        """Run round `round_index` from the state after `state_round` (ChainStateLost otherwise)."""
+        if self._state_round != state_round:
+            raise ChainStateLost(f"chains {self._indices[0]}..{self._indices[-1]} hold the state of "
+                                 f"round {self._state_round}, not {state_round} (actor restarted?)")
         new_positions, logdensity, info, seconds = self._run(round_index, tau, stochastic, others)
-        self._positions = np.asarray(new_positions)
+        self._positions, self._state_round = np.asarray(new_positions), int(round_index)
         return (self._positions, np.asarray(logdensity), np.asarray(info.acceptance_rate),
                 np.asarray(info.nan_count), np.asarray(info.grad_norm), seconds)
 
 
 class RayExecutor:
-    """Both populations' chains in ChainActor blocks (module doc: layout, CPUs, environment).
+    """Both populations' chains in ChainActor blocks (module doc: layout, CPUs, faults).
 
     Actors are started by the first set_populations (which knows the chain counts and shapes) and
-    are ready, i.e. compiled, when it returns; `startup` then holds the timings. close() kills the
-    actors, and shuts Ray down only if ensure_ray started it in this process.
+    are ready, i.e. compiled, when it returns; `startup` then holds the timings and `restarts`
+    counts the actor restarts survived. close() kills the actors, and shuts Ray down only if
+    ensure_ray started it in this process.
     """
 
     def __init__(self, problem, method: Method, settings: dict[str, RoundSettings], seed: int,
                  address: str | None = None, chains_per_actor: int | str = "auto",
-                 cache_dir: str | os.PathLike | None = None):
+                 cache_dir: str | os.PathLike | None = None, max_restarts: int = 3,
+                 reseed_timeout: float = 600.0):
         from envs import make_task
-        from envs.registry import TASK_NAMES
+        from envs.registry import task_names
 
         name = getattr(problem, "name", None)
-        if name not in TASK_NAMES or make_task(name) is not problem:
+        if name not in task_names() or make_task(name) is not problem:
             raise ValueError("RayExecutor needs a registered task (envs.make_task(name)): "
                              f"actors rebuild it by name; got {problem!r}")
         chain_blocks(1, chains_per_actor, 1)  # reject a bad chains_per_actor before starting anything
@@ -183,9 +216,13 @@ class RayExecutor:
         self._task_name, self._method, self._settings, self._seed = name, method, settings, seed
         self._chains_per_actor = chains_per_actor
         self._cache_dir = str(cache_dir) if cache_dir is not None else _driver_cache_dir()
+        self._max_restarts, self._reseed_timeout = int(max_restarts), float(reseed_timeout)
         self._actors: dict[str, list] = {}
         self._blocks: dict[str, list[tuple[int, int]]] = {}
         self._shapes: dict[str, tuple[int, ...]] = {}
+        self._positions: dict[str, np.ndarray] = {}  # the driver's copy, after _state_round
+        self._state_round: dict[str, int] = {}
+        self.restarts = 0
         # ray_init_seconds: 0 when Ray was already up (a test session's cluster)
         self.startup: dict[str, float] = {"ray_init_seconds": _init_seconds if self._owns_ray else 0.0}
 
@@ -194,13 +231,17 @@ class RayExecutor:
         """Per population, the [start, stop) chain block of each actor."""
         return dict(self._blocks)
 
-    def set_populations(self, thetas: np.ndarray, phis: np.ndarray) -> None:
-        positions = {"repair": np.asarray(thetas, np.float32), "predict": np.asarray(phis, np.float32)}
+    def actor_pids(self) -> dict[str, list[int]]:
+        """Per population, each actor's process id (diagnostics; the fault tests kill them)."""
+        return {name: ray.get([a.pid.remote() for a in actors]) for name, actors in self._actors.items()}
+
+    def set_populations(self, thetas: np.ndarray, phis: np.ndarray, state_round: int = 0) -> None:
+        positions = {"repair": np.array(thetas, np.float32), "predict": np.array(phis, np.float32)}
+        self._positions = positions
+        self._state_round = {name: int(state_round) for name in POPULATIONS}
         shapes = {name: p.shape for name, p in positions.items()}
         if self._actors and shapes == self._shapes:  # same layout: re-seed the running actors
-            ray.get([actor.set_positions.remote(positions[name][a:b])
-                     for name in POPULATIONS
-                     for actor, (a, b) in zip(self._actors[name], self._blocks[name])])
+            self._reseed()
             return
         self._kill_actors()
         start = time.perf_counter()
@@ -208,23 +249,65 @@ class RayExecutor:
         self._blocks = {name: chain_blocks(p.shape[0], self._chains_per_actor, cpus)
                         for name, p in positions.items()}
         total = sum(len(b) for b in self._blocks.values())
-        options = {"num_cpus": actor_num_cpus(total, cpus),
+        options = {"num_cpus": actor_num_cpus(total, cpus), "max_restarts": self._max_restarts,
+                   "max_task_retries": 0,  # a lost call is re-run by the driver after re-seeding
                    "runtime_env": {"env_vars": actor_env_vars()}}
         for name, pop_id in POPULATIONS.items():
             self._actors[name] = [
                 ChainActor.options(**options).remote(
                     self._task_name, self._method, self._settings[name], pop_id, self._seed,
-                    list(range(a, b)), positions[name][a:b], self._cache_dir)
+                    list(range(a, b)), positions[name][a:b], int(state_round), self._cache_dir)
                 for a, b in self._blocks[name]]
         self._shapes = shapes
         other = {"repair": ray.put(positions["predict"]), "predict": ray.put(positions["repair"])}
-        reports = ray.get([actor.ready.remote(other[name])
-                           for name in POPULATIONS for actor in self._actors[name]])
+        # one actor per distinct kernel compiles first, the rest then hit the persistent cache
+        leaders, followers, seen = [], [], set()
+        for name in POPULATIONS:
+            for actor, (a, b) in zip(self._actors[name], self._blocks[name]):
+                kernel = (name, b - a)
+                (followers if kernel in seen else leaders).append((name, actor))
+                seen.add(kernel)
+        reports = []
+        for group in (leaders, followers):
+            refs = [actor.ready.remote(other[name]) for name, actor in group]
+            reports += self._get(refs, "start-up", 0)
         self.startup.update({
             "actors": float(total), "actor_num_cpus": options["num_cpus"],
             "ready_seconds": time.perf_counter() - start,
             "max_build_seconds": max(r["build_seconds"] for r in reports),
             "max_first_call_seconds": max(r["first_call_seconds"] for r in reports)})
+
+    def _get(self, refs, population: str, round_index: int):
+        """ray.get, turning an exception raised inside an actor into ChainActorError (no retry)."""
+        try:
+            return ray.get(refs)
+        except ray.exceptions.RayTaskError as err:
+            if isinstance(err, ChainStateLost):
+                raise
+            raise ChainActorError(f"task {self._task_name}: a {population} chain actor raised in "
+                                  f"round {round_index}: {_error_line(err)}") from err
+        except ray.exceptions.RayActorError as err:
+            if population == "start-up":
+                raise ChainActorError(f"task {self._task_name}: a chain actor could not start: {err}") from err
+            raise
+
+    def _reseed(self) -> None:
+        """Put every actor back at the driver's copy of its chains (waits for restarting actors)."""
+        deadline = time.monotonic() + self._reseed_timeout
+        while True:
+            refs = [actor.set_positions.remote(self._positions[name][a:b], self._state_round[name])
+                    for name in POPULATIONS
+                    for actor, (a, b) in zip(self._actors[name], self._blocks[name])]
+            try:
+                ray.get(refs, timeout=max(deadline - time.monotonic(), 1.0))
+                return
+            except ray.exceptions.ActorUnavailableError:  # restarting: try again shortly
+                if time.monotonic() > deadline:
+                    raise
+                time.sleep(0.2)
+            except ray.exceptions.RayActorError as err:
+                raise ChainActorError(f"task {self._task_name}: a chain actor is gone for good "
+                                      f"(ray.max_restarts={self._max_restarts} used up?): {err}") from err
 
     def advance(self, population: str, round_index: int, tau: float, stochastic: bool,
                 others: np.ndarray) -> PopulationResult:
@@ -233,20 +316,37 @@ class RayExecutor:
                              f"set_populations; got {population!r}")
         start = time.perf_counter()
         others_ref = ray.put(np.asarray(others, np.float32))  # once, shared by every actor
-        blocks = ray.get([actor.advance.remote(int(round_index), float(tau), bool(stochastic), others_ref)
-                          for actor in self._actors[population]])
+        while True:
+            refs = [actor.advance.remote(int(round_index), self._state_round[population], float(tau),
+                                         bool(stochastic), others_ref)
+                    for actor in self._actors[population]]
+            try:
+                blocks = self._get(refs, population, round_index)
+                break
+            except (ray.exceptions.RayActorError, ChainStateLost) as err:
+                self.restarts += 1
+                if self.restarts > self._max_restarts:
+                    raise ChainActorError(
+                        f"task {self._task_name}: {self.restarts} chain actor failures, more than "
+                        f"ray.max_restarts={self._max_restarts}; last: {err}") from err
+                log.warning("chain actor lost in round %d (%s); re-seeding from round %d and "
+                            "running the round again", round_index, type(err).__name__,
+                            self._state_round[population])
+                self._reseed()
         positions, logdensity, acceptance, nans, grad_norm, seconds = zip(*blocks)
         result = PopulationResult(
             positions=np.concatenate(positions), logdensity=np.concatenate(logdensity),
             acceptance_rate=np.concatenate(acceptance), nan_count=np.concatenate(nans),
             grad_norm=np.concatenate(grad_norm), compute_seconds=max(seconds))
         result.overhead_seconds = max(time.perf_counter() - start - result.compute_seconds, 0.0)
+        self._positions[population] = result.positions
+        self._state_round[population] = int(round_index)
         return result
 
     def _kill_actors(self) -> None:
         for actors in self._actors.values():
             for actor in actors:
-                ray.kill(actor)
+                ray.kill(actor, no_restart=True)
         self._actors.clear()
 
     def close(self) -> None:
@@ -258,3 +358,11 @@ class RayExecutor:
                 _started_ray = False
         self._actors.clear()
         self._owns_ray = False
+
+
+
+def _error_line(err: "ray.exceptions.RayTaskError") -> str:
+    """The original exception's type and last message line (JAX callback errors carry a traceback)."""
+    cause = err.cause if err.cause is not None else err
+    lines = [line.strip() for line in str(cause).splitlines() if line.strip()]
+    return f"{type(cause).__name__}: {lines[-1] if lines else ''}"

@@ -29,17 +29,28 @@ class NullTracker:
     def set_tags(self, tags: Mapping[str, str]) -> None: ...
     def log_artifacts(self, folder: Path) -> None: ...
     def end(self, status: str = "FINISHED") -> None: ...
+    def last_step(self, key: str) -> int: return -1
 
 
 class MlflowTracker:
     """One MLflow run, written through MlflowClient (no global fluent state)."""
 
-    def __init__(self, uri: str | None, experiment: str, run_name: str, tags: Mapping[str, str]):
+    def __init__(self, uri: str | None, experiment: str, run_name: str, tags: Mapping[str, str],
+                 resume_run_id: str | None = None, parent_run_id: str | None = None):
         import mlflow
         from mlflow.tracking import MlflowClient
 
         self.uri = uri or default_tracking_uri()
         self._client = MlflowClient(tracking_uri=self.uri)
+        if resume_run_id is not None:  # continue an interrupted run: same run, status RUNNING again
+            try:
+                run = self._client.get_run(resume_run_id)
+            except mlflow.exceptions.MlflowException as err:
+                raise RuntimeError(f"resume: MLflow run {resume_run_id} not found in {self.uri} "
+                                   f"({err}); pass tracking.enabled=false to resume without it") from None
+            self.experiment_id, self.run_id = run.info.experiment_id, resume_run_id
+            self._client.update_run(resume_run_id, status="RUNNING")
+            return
         exp = self._client.get_experiment_by_name(experiment)
         if exp is None:
             artifacts = (project_dir() / "mlartifacts").as_uri() if self.uri.startswith("sqlite") else None
@@ -50,7 +61,10 @@ class MlflowTracker:
                 self.experiment_id = self._client.get_experiment_by_name(experiment).experiment_id
         else:
             self.experiment_id = exp.experiment_id
-        run = self._client.create_run(self.experiment_id, run_name=run_name, tags=dict(tags))
+        tags = dict(tags)
+        if parent_run_id is not None:
+            tags["mlflow.parentRunId"] = parent_run_id
+        run = self._client.create_run(self.experiment_id, run_name=run_name, tags=tags)
         self.run_id = run.info.run_id
 
     def log_params(self, params: Mapping[str, Any]) -> None:
@@ -80,6 +94,11 @@ class MlflowTracker:
     def end(self, status: str = "FINISHED") -> None:
         self._client.set_terminated(self.run_id, status=status)
 
+    def last_step(self, key: str) -> int:
+        """The highest step logged for metric `key` (-1 if none): a resumed run skips those."""
+        history = self._client.get_metric_history(self.run_id, key)
+        return max((m.step for m in history), default=-1)
+
 
 def _param_text(value: Any) -> str:
     text = "null" if value is None else str(value)
@@ -87,7 +106,9 @@ def _param_text(value: Any) -> str:
 
 
 def make_tracker(enabled: bool, uri: str | None, experiment: str, run_name: str,
-                 tags: Mapping[str, str]):
+                 tags: Mapping[str, str], resume_run_id: str | None = None,
+                 parent_run_id: str | None = None):
     if not enabled:
         return NullTracker()
-    return MlflowTracker(uri, experiment, run_name, tags)
+    return MlflowTracker(uri, experiment, run_name, tags, resume_run_id=resume_run_id,
+                         parent_run_id=parent_run_id)

@@ -63,9 +63,9 @@ def assert_same_run(got, want):
         for key in w:
             np.testing.assert_allclose(g[key], w[key], rtol=RTOL, atol=ATOL, err_msg=f"{part}.{key}")
     g, w = (pd.read_csv(r.run_dir / "rounds.csv") for r in (got, want))
-    assert list(g.columns) == list(w.columns) and len(g) == len(w) == 3
+    assert list(g.columns) == list(w.columns) and len(g) == len(w) == got.summary["config"]["rounds"]
     for column in w.columns:
-        if not column.startswith("time/"):
+        if not column.startswith(("time/", "faults/")):
             atol = ACCEPTANCE_ATOL if column.endswith("acceptance_rate") else ATOL
             np.testing.assert_allclose(g[column].to_numpy(float), w[column].to_numpy(float),
                                        rtol=RTOL, atol=atol, err_msg=column)
@@ -78,7 +78,7 @@ def test_ray_matches_local(ray_cluster, local_runs, chains, chains_per_actor):
     result = run_experiment(config)
     assert result.summary["executor"] == "ray"
     assert json.loads((result.run_dir / "summary.json").read_text())["config"]["ray"] == {
-        "address": None, "chains_per_actor": chains_per_actor}
+        "address": None, "chains_per_actor": chains_per_actor, "max_restarts": 3}
     assert_same_run(result, local_runs[chains])
     assert ray.is_initialized()  # the session's cluster is not the executor's to shut down
 
@@ -120,8 +120,9 @@ def test_executor_layout_and_startup(ray_cluster, local_runs):
 def test_chain_blocks_rule():
     assert chain_blocks(4, 1, 2) == [(0, 1), (1, 2), (2, 3), (3, 4)]
     assert chain_blocks(5, 2, 2) == [(0, 2), (2, 4), (4, 5)]
-    assert chain_blocks(10, "auto", 2) == [(0, 10)]  # 2 cores: one actor per population
-    assert chain_blocks(10, "auto", 8) == [(0, 3), (3, 6), (6, 8), (8, 10)]  # floor(8 / 2) actors
+    assert chain_blocks(10, "auto", 2) == [(0, 5), (5, 10)]  # 2 cores: 2 actors per population
+    assert chain_blocks(10, "auto", 4) == [(0, 3), (3, 6), (6, 8), (8, 10)]
+    assert chain_blocks(10, "auto", 16) == [(i, i + 1) for i in range(10)]  # a CPU per chain
     assert chain_blocks(3, "auto", 16) == [(0, 1), (1, 2), (2, 3)]  # never more actors than chains
     assert chain_blocks(3, "auto", 1) == [(0, 3)]
     with pytest.raises(ValueError, match="positive integer or 'auto'"):

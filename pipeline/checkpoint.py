@@ -1,0 +1,125 @@
+"""Per-round checkpoints of a run: everything needed to continue it from its last completed round.
+
+The RADIUM chains carry no state between rounds but their positions (the samplers re-initialise
+against each round's target) and every key derives from (seed, population, chain, round), so a
+checkpoint is the two populations, their log-densities, the best chain, the metric history and
+the config. It is one `.npz` (arrays plus a JSON header, no pickle), replaced atomically after
+every round: a reader sees the previous round's checkpoint or this one, never half of one.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from hardware_export.atomic import atomic_path
+
+CHECKPOINT_FILE = "checkpoint.npz"
+SCHEMA_VERSION = 1
+
+
+class CheckpointError(RuntimeError):
+    """A checkpoint is missing, unreadable, or does not belong to the run being resumed."""
+
+
+def config_hash(config_dict: dict[str, Any]) -> str:
+    """SHA-256 of the config's canonical JSON: a resumed run must carry on with the same config."""
+    text = json.dumps(config_dict, sort_keys=True, separators=(",", ":"), default=str)
+    return hashlib.sha256(text.encode()).hexdigest()
+
+
+@dataclass
+class Checkpoint:
+    """The state of a run after round `round_index` (0: after set-up, before the first round)."""
+
+    round_index: int
+    thetas: np.ndarray  # (chains, theta_dim)
+    phis: np.ndarray  # (chains, phi_dim)
+    theta_logdensity: np.ndarray  # (chains,)
+    phi_logdensity: np.ndarray  # (chains,)
+    best_chain: int
+    initial: dict[str, Any]  # test metrics of the initial policy
+    repaired: dict[str, Any]  # latest test metrics of the best policy
+    history: list[dict[str, float]]  # one metrics row per completed round
+    config: dict[str, Any]  # ExperimentConfig.to_dict()
+    run_id: str
+    mlflow_run_id: str | None = None
+    elapsed_seconds: float = 0.0  # wall time spent on this run so far, over all sessions
+    extra: dict[str, Any] = field(default_factory=dict)  # counters such as actor restarts
+
+    _ARRAYS = ("thetas", "phis", "theta_logdensity", "phi_logdensity")
+
+    def header(self) -> dict[str, Any]:
+        return {"schema_version": SCHEMA_VERSION, "round_index": self.round_index,
+                "best_chain": self.best_chain, "initial": self.initial, "repaired": self.repaired,
+                "history": self.history, "config": self.config,
+                "config_hash": config_hash(self.config), "run_id": self.run_id,
+                "mlflow_run_id": self.mlflow_run_id, "elapsed_seconds": self.elapsed_seconds,
+                "extra": self.extra}
+
+
+def save_checkpoint(run_dir: Path, checkpoint: Checkpoint) -> Path:
+    """Write run_dir/checkpoint.npz atomically (temporary sibling, then rename)."""
+    path = Path(run_dir) / CHECKPOINT_FILE
+    header = json.dumps(checkpoint.header(), default=_json_number)
+    with atomic_path(path) as tmp:
+        with open(tmp, "wb") as f:
+            np.savez(f, header=np.array(header),
+                     **{name: np.asarray(getattr(checkpoint, name), np.float32)
+                        for name in Checkpoint._ARRAYS})
+    return path
+
+
+def load_checkpoint(run_dir: Path) -> Checkpoint:
+    """Read and check run_dir/checkpoint.npz; CheckpointError names what is wrong."""
+    path = Path(run_dir) / CHECKPOINT_FILE
+    if not path.is_file():
+        raise CheckpointError(f"no checkpoint {path}: the run never completed its set-up, or the "
+                              "folder is not a run folder")
+    try:
+        with np.load(path, allow_pickle=False) as data:
+            header = json.loads(str(data["header"]))
+            arrays = {name: np.array(data[name], np.float32) for name in Checkpoint._ARRAYS}
+    except (OSError, ValueError, KeyError) as err:
+        raise CheckpointError(f"{path}: unreadable checkpoint ({err})") from None
+    if header.get("schema_version") != SCHEMA_VERSION:
+        raise CheckpointError(f"{path}: schema_version {header.get('schema_version')!r}, this "
+                              f"version reads {SCHEMA_VERSION}")
+    if header.get("config_hash") != config_hash(header.get("config", {})):
+        raise CheckpointError(f"{path}: the stored config does not match its hash (edited by hand?)")
+    chains = header["config"]["chains"]
+    for name, value in arrays.items():
+        if value.shape[0] != chains:
+            raise CheckpointError(f"{path}: {name} has {value.shape[0]} chains, config.chains={chains}")
+    return Checkpoint(round_index=int(header["round_index"]), best_chain=int(header["best_chain"]),
+                      initial=header["initial"], repaired=header["repaired"],
+                      history=header["history"], config=header["config"], run_id=header["run_id"],
+                      mlflow_run_id=header.get("mlflow_run_id"),
+                      elapsed_seconds=float(header.get("elapsed_seconds", 0.0)),
+                      extra=header.get("extra", {}), **arrays)
+
+
+def find_run_dir(runs_root: Path, run_id: str, task: str | None = None) -> Path:
+    """runs_root/<task>/<run_id>; with no task, the one task folder holding `run_id`."""
+    if not run_id or "/" in run_id or run_id.startswith("."):
+        raise CheckpointError(f"resume: {run_id!r} is not a run id (the folder name under runs/<task>/)")
+    candidates = ([runs_root / task / run_id] if task else
+                  sorted(p for p in runs_root.glob(f"*/{run_id}") if p.is_dir()))
+    candidates = [p for p in candidates if p.is_dir()]
+    if not candidates:
+        raise CheckpointError(f"resume: no run {run_id!r} under {runs_root}")
+    if len(candidates) > 1:
+        raise CheckpointError(f"resume: run id {run_id!r} exists for several tasks: "
+                              f"{', '.join(p.parent.name for p in candidates)}; name the task")
+    return candidates[0]
+
+
+def _json_number(value):
+    if isinstance(value, np.generic):
+        return value.item()
+    raise TypeError(f"not JSON serialisable: {type(value).__name__}")

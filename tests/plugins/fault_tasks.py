@@ -1,0 +1,56 @@
+"""Tasks for the fault tests, registered through $RADIUM_TASK_MODULES so Ray actors see them too.
+
+power14_slow: power14 whose every batched cost call also spins a scalar loop for ~0.1 s (pure XLA,
+so its kernels go into the persistent compilation cache; host callbacks would not), so a run's
+rounds last long enough to kill something in the middle. It adds 0 * (a finite number) to the
+cost, under stop_gradient: its numbers are power14's.
+power14_raising: power14 whose simulator raises (inside the compiled kernel, through a host
+callback) from its RAISE_AFTER-th call in a process on, like a simulator that diverges mid-run.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+
+from envs.registry import make_task, register_task
+
+BUSY_ITERATIONS = 6_000_000  # about 0.1 s on one core of the 2-core CI machine
+RAISE_AFTER = 8
+_calls = {"raising": 0}
+
+
+def _with_callback(name: str, callback):
+    def build():
+        base = make_task("power14")
+
+        def cost_batch(theta, phi):
+            jax.debug.callback(callback)
+            return base.cost_batch(theta, phi)
+
+        return dataclasses.replace(base, name=name, cost_batch=cost_batch)
+
+    return build
+
+
+def _slow():
+    base = make_task("power14")
+
+    def cost_batch(theta, phi):
+        start = jax.lax.stop_gradient(jnp.sum(phi) * 0.0)
+        spun = jax.lax.fori_loop(0, BUSY_ITERATIONS, lambda i, v: jnp.sin(v) * 0.999 + 1e-3, start)
+        return base.cost_batch(theta, phi) + 0.0 * jax.lax.stop_gradient(spun)
+
+    return dataclasses.replace(base, name="power14_slow", cost_batch=cost_batch)
+
+
+def _raise_eventually():
+    _calls["raising"] += 1
+    if _calls["raising"] >= RAISE_AFTER:
+        raise FloatingPointError("power flow diverged (test simulator failure)")
+
+
+register_task("power14_slow", _slow)
+register_task("power14_raising", _with_callback("power14_raising", _raise_eventually))

@@ -1,0 +1,217 @@
+"""Runs that survive faults: a killed chain actor, a killed driver, Ctrl-C, a simulator that raises.
+
+The slow and raising tasks (tests/plugins/fault_tasks.py) are power14 plus a host callback, loaded
+in the driver and in every actor through $RADIUM_TASK_MODULES; power14_slow computes exactly what
+power14 does, so every disturbed run is compared with an undisturbed power14 run of the same
+config and seed (tolerances as in test_ray_executor: XLA may vectorise a block differently).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import psutil
+import pytest
+
+from pipeline.checkpoint import CHECKPOINT_FILE, CheckpointError, load_checkpoint
+from pipeline.config import ConfigError, load_config
+from pipeline.coordinator import resume_experiment, run_experiment
+
+ray = pytest.importorskip("ray")
+
+from test_ray_executor import assert_same_run  # noqa: E402
+
+ROOT = Path(__file__).resolve().parent.parent
+PLUGIN = ROOT / "tests" / "plugins" / "fault_tasks.py"
+ROUNDS = 6
+FAULT = [f"rounds={ROUNDS}", "steps_per_round=2", "quench_rounds=2", "chains=4", "ray.chains_per_actor=4",
+         "evaluation.test_set_size=32", "output.progress=false"]
+
+
+@pytest.fixture(scope="module")
+def project(tmp_path_factory):
+    mp = pytest.MonkeyPatch()
+    root = tmp_path_factory.mktemp("faults")
+    mp.setenv("RADIUM_PROJECT_DIR", str(root))
+    mp.setenv("RADIUM_TASK_MODULES", str(PLUGIN))
+    yield root
+    mp.undo()
+
+
+@pytest.fixture(scope="module")
+def reference(project):
+    """The undisturbed run: power14, in-process, tracking off."""
+    return run_experiment(load_config("power14", FAULT + ["tracking.enabled=false"]))
+
+
+def _config(task: str, *extra: str):
+    return load_config("power14", FAULT + [f"task={task}", *extra])
+
+
+def _checkpoint_round(run_dir: Path) -> int:
+    try:
+        return load_checkpoint(run_dir).round_index
+    except CheckpointError:
+        return -1
+
+
+def _wait_for_round(find_run_dir, at_least: int, timeout: float = 240.0) -> Path:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        run_dir = find_run_dir()
+        if run_dir is not None and _checkpoint_round(run_dir) >= at_least:
+            return run_dir
+        time.sleep(0.05)
+    raise AssertionError(f"no checkpoint of round {at_least} within {timeout} s")
+
+
+def _chain_actor_processes() -> list[psutil.Process]:
+    out = []
+    for proc in psutil.process_iter(["cmdline"]):
+        cmdline = " ".join(proc.info["cmdline"] or [])
+        if cmdline.startswith("ray::ChainActor"):
+            out.append(proc)
+    return out
+
+
+def _mlflow_run(project: Path, run_id: str):
+    from mlflow.tracking import MlflowClient
+
+    client = MlflowClient(tracking_uri=f"sqlite:///{project / 'mlflow.db'}")
+    runs = client.search_runs([e.experiment_id for e in client.search_experiments()],
+                              filter_string=f"tags.`radium.run_id` = '{run_id}'")
+    assert len(runs) == 1, f"expected one MLflow run for {run_id}, got {len(runs)}"
+    return client, runs[0]
+
+
+def test_killed_actor_is_restarted_and_reseeded(ray_cluster, project, reference):
+    """SIGKILL one chain actor mid-run: Ray restarts it, the coordinator re-seeds it from the last
+    completed round and runs that round again; the result equals the undisturbed run's."""
+    config = _config("power14_slow", "executor=ray", "tracking.enabled=false")
+    run_id = "actor-kill"
+    run_dir = project / "runs" / "power14_slow" / run_id
+    killed: list[int] = []
+
+    def kill_one_actor():
+        _wait_for_round(lambda: run_dir, 2)
+        victim = _chain_actor_processes()[0]
+        killed.append(victim.pid)
+        victim.kill()
+
+    killer = threading.Thread(target=kill_one_actor, daemon=True)
+    killer.start()
+    result = run_experiment(config, run_id=run_id)
+    killer.join(timeout=5)
+    assert killed, "the killer thread never found a chain actor"
+    assert not psutil.pid_exists(killed[0]) or psutil.Process(killed[0]).status() == psutil.STATUS_ZOMBIE
+    assert json.loads((run_dir / "summary.json").read_text())["run_id"] == run_id
+    restarts = load_checkpoint(run_dir).extra["actor_restarts"]
+    assert restarts >= 1
+    assert_same_run(result, reference)
+
+
+def test_simulator_error_in_actor_ends_the_run(ray_cluster, project):
+    from pipeline.ray_executor import ChainActorError
+
+    config = _config("power14_raising", "executor=ray", "tracking.enabled=false")
+    start = time.monotonic()
+    with pytest.raises(ChainActorError, match=r"task power14_raising: .*FloatingPointError: power "
+                                              r"flow diverged"):
+        run_experiment(config, run_id="raising")
+    assert time.monotonic() - start < 120  # an error, not a hang
+    assert not (project / "runs" / "power14_raising" / "raising" / "summary.json").exists()
+
+
+def _start_driver(project: Path, run_root: Path, *args: str) -> subprocess.Popen:
+    """`python -m pipeline experiment power14 ...` in a child process on the session's Ray."""
+    env = {**os.environ, "RADIUM_PROJECT_DIR": str(project), "RADIUM_TASK_MODULES": str(PLUGIN),
+           "RAY_ADDRESS": ray.get_runtime_context().gcs_address}
+    return subprocess.Popen([sys.executable, "-m", "pipeline", "experiment", "power14", *FAULT,
+                             *args], cwd=ROOT, env=env, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+
+
+def _only_run_dir(root: Path):
+    dirs = [p for p in root.glob("*") if p.is_dir()] if root.exists() else []
+    return dirs[0] if len(dirs) == 1 else None
+
+
+def test_killed_driver_resumes_into_the_same_mlflow_run(ray_cluster, tmp_path, monkeypatch, reference):
+    """SIGKILL the driver mid-run, then `--resume`: the run ends as if never interrupted, in the
+    same MLflow run, each round logged exactly once."""
+    root = tmp_path / "runs" / "power14_slow"
+    driver = _start_driver(tmp_path, root, "task=power14_slow", "executor=ray")
+    try:
+        run_dir = _wait_for_round(lambda: _only_run_dir(root), 2)
+    finally:
+        driver.kill()
+        driver.communicate(timeout=30)
+    interrupted_at = _checkpoint_round(run_dir)
+    assert 2 <= interrupted_at < ROUNDS and not (run_dir / "summary.json").exists()
+
+    from pipeline.cli import main
+
+    monkeypatch.setenv("RADIUM_PROJECT_DIR", str(tmp_path))
+    assert main(["experiment", "power14_slow", "--resume", run_dir.name, "--no-progress"]) == 0
+    summary = json.loads((run_dir / "summary.json").read_text())
+    assert summary["resumed_from_round"] == interrupted_at
+    client, run = _mlflow_run(tmp_path, run_dir.name)
+    assert run.info.status == "FINISHED"
+    steps = [m.step for m in client.get_metric_history(run.info.run_id, "tau")]
+    assert sorted(steps) == list(range(1, ROUNDS + 1))  # every round once, none twice
+    result = _result_from(run_dir, summary)
+    assert_same_run(result, reference)
+
+
+def _result_from(run_dir: Path, summary: dict):
+    from hardware_export.parquet import read_failure_set, read_policy
+    from pipeline.coordinator import RunResult
+
+    theta, _ = read_policy(run_dir / "policy.parquet")
+    failures, _ = read_failure_set(run_dir / "failures.parquet")
+    phis = failures["phi"]
+    return RunResult(summary["run_id"], run_dir, summary, theta, phis)
+
+
+def test_ctrl_c_stops_actors_and_leaves_a_resumable_run(ray_cluster, tmp_path, monkeypatch, reference):
+    root = tmp_path / "runs" / "power14_slow"
+    before = {p.pid for p in _chain_actor_processes()}
+    driver = _start_driver(tmp_path, root, "task=power14_slow", "executor=ray")
+    run_dir = _wait_for_round(lambda: _only_run_dir(root), 2)
+    driver.send_signal(signal.SIGINT)
+    _, stderr = driver.communicate(timeout=60)
+    assert driver.returncode == 130, stderr[-2000:]
+    assert f"RESUME={run_dir.name}" in stderr
+    deadline = time.monotonic() + 30
+    while {p.pid for p in _chain_actor_processes()} - before and time.monotonic() < deadline:
+        time.sleep(0.2)
+    assert not {p.pid for p in _chain_actor_processes()} - before, "chain actors outlived Ctrl-C"
+    _, run = _mlflow_run(tmp_path, run_dir.name)
+    assert run.info.status == "KILLED"
+
+    monkeypatch.setenv("RADIUM_PROJECT_DIR", str(tmp_path))
+    result = resume_experiment(run_dir.name, ["executor=local"], task="power14_slow")
+    assert_same_run(result, reference)
+
+
+def test_resume_refuses_what_would_change_the_result(project, reference):
+    with pytest.raises(CheckpointError, match="already finished"):
+        resume_experiment(reference.run_id, task="power14")
+    run_dir = reference.run_dir
+    (run_dir / "summary.json").rename(run_dir / "summary.json.bak")
+    try:
+        with pytest.raises(ConfigError, match="seed cannot change when resuming"):
+            resume_experiment(reference.run_id, ["seed=3"], task="power14")
+        with pytest.raises(CheckpointError, match="no run 'nope'"):
+            resume_experiment("nope", task="power14")
+    finally:
+        (run_dir / "summary.json.bak").rename(run_dir / "summary.json")
+    assert (run_dir / CHECKPOINT_FILE).exists()
