@@ -6,7 +6,7 @@
 task: formation10
 method: r1            # r1 | r0 | gd_a | gd_r | l2c (| ula)
 seed: 0
-executor: local       # local (one process) | ray (chains in Ray actors, see ray:)
+executor: ray         # ray (chains in Ray actors, see ray:) | local (all chains in this process)
 rounds: 50            # N (the paper's M)
 steps_per_round: 50   # K
 chains: 5             # n, per population
@@ -31,3 +31,4 @@ ray:                  # executor=ray only
   address: null       # null: $RAY_ADDRESS if set, else start a local Ray on this machine's cores
   chains_per_actor: auto  # n chains per actor (1: one actor per chain), or auto: min(chains, CPUs) actors per population
   max_restarts: 3     # actor deaths survived (restart, re-seed from the last round, run it again)
+  pin_cpus: auto      # bind actor k of each population to core k (auto: only on a local Ray this run starts)

@@ -32,7 +32,36 @@ def build_parser() -> argparse.ArgumentParser:
     exp.add_argument("--resume", metavar="RUN_ID",
                      help="continue the interrupted run runs/TASK/RUN_ID from its last completed "
                           "round, with its own config (overrides: executor, ray.*, output.progress)")
+    sweep = sub.add_parser("sweep", help="the method x seed grid as concurrent Ray tasks, "
+                                          "one parent MLflow run with a nested run per cell")
+    sweep.add_argument("task", help="task name, e.g. power14")
+    sweep.add_argument("overrides", nargs="*", metavar="key=value",
+                       help="config overrides applied to every cell")
+    sweep.add_argument("--methods", default=",".join(m for m in METHOD_NAMES if m != "ula"),
+                       help="comma-separated methods (default: %(default)s)")
+    sweep.add_argument("--seeds", default="0,1,2,3", help="comma-separated seeds (default: %(default)s)")
+    sweep.add_argument("--address", help="a running Ray cluster (default: $RAY_ADDRESS, else local)")
     return parser
+
+
+def _sweep(args, overrides) -> int:
+    from pipeline.sweep import parse_list, run_sweep
+
+    try:
+        methods = parse_list("--methods", args.methods, METHOD_NAMES)
+        seeds = parse_list("--seeds", args.seeds, kind=int)
+        from pipeline.sweep import cell_configs
+
+        cell_configs(args.task, methods, seeds, overrides)  # every cell valid before Ray starts
+    except ConfigError as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    try:
+        run_sweep(args.task, methods, seeds, overrides, address=args.address)
+    except KeyboardInterrupt:
+        print("sweep interrupted; finished cells keep their run folders", file=sys.stderr)
+        return 130
+    return 0
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -44,6 +73,8 @@ def main(argv: list[str] | None = None) -> int:
     if unknown:
         parser.error(f"unrecognized arguments: {' '.join(unknown)}")
     overrides = list(args.overrides) + [e for e in extra if e not in unknown]
+    if args.command == "sweep":
+        return _sweep(args, overrides)
     if args.method is not None:
         overrides.append(f"method={args.method}")
     if args.seed is not None:

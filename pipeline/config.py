@@ -25,6 +25,8 @@ EXECUTOR_NAMES = ("local", "ray")
 
 # A count of at least 1, or "auto" (the executor picks); checked by _coerce.
 PositiveIntOrAuto = Union[int, Literal["auto"]]
+# true, false or "auto" (the executor decides); checked by _coerce.
+BoolOrAuto = Union[bool, Literal["auto"]]
 
 
 class ConfigError(ValueError):
@@ -100,6 +102,9 @@ class RayConfig:
     # actor failures (process deaths) a run survives: Ray restarts the actor, the coordinator
     # re-seeds it from the last completed round and runs that round again
     max_restarts: int = 3
+    # bind actor k of each population to core k: "auto" = only on a local Ray this run started
+    # (a shared cluster node is the scheduler's business), true / false to force
+    pin_cpus: BoolOrAuto = "auto"
 
     def validate(self, prefix: str) -> None:
         if self.max_restarts < 0:
@@ -190,6 +195,10 @@ def _coerce(path: str, value: Any, tp: Any) -> Any:
         if value == "auto" or (isinstance(value, int) and not isinstance(value, bool) and value >= 1):
             return value
         raise ConfigError(f"{path} must be a positive integer or 'auto', got {value!r}")
+    if tp == BoolOrAuto:
+        if value == "auto" or isinstance(value, bool):
+            return value
+        raise ConfigError(f"{path} must be true, false or 'auto', got {value!r}")
     origin = typing.get_origin(tp)
     if origin is typing.Union:  # Optional[X]
         args = [a for a in typing.get_args(tp) if a is not type(None)]

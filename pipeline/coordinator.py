@@ -7,9 +7,11 @@ It is the only writer of MLflow and of the run folder.
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import secrets
 import time
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -145,7 +147,7 @@ RESUME_OVERRIDABLE = ("executor", "ray.", "output.progress", "tracking.uri")
 
 
 def resume_experiment(run_id: str, overrides: tuple[str, ...] | list[str] = (), task: str | None = None,
-                      console=None) -> RunResult:
+                      console=None, tracker=None) -> RunResult:
     """Continue run `run_id` from its last checkpointed round, into the same MLflow run.
 
     The config is the run's own (from its checkpoint); only where it runs may be overridden
@@ -168,15 +170,17 @@ def resume_experiment(run_id: str, overrides: tuple[str, ...] | list[str] = (), 
                               f"from the interrupted run's); allowed: {', '.join(RESUME_OVERRIDABLE)}")
         _set_dotted(data, key, value)
     config = config_from_dict(data)
-    return run_experiment(config, run_id=run_id, console=console, checkpoint=checkpoint)
+    return run_experiment(config, run_id=run_id, console=console, checkpoint=checkpoint,
+                          tracker=tracker)
 
 
 def run_experiment(config: ExperimentConfig, run_id: str | None = None, console=None,
-                   checkpoint=None) -> RunResult:
+                   checkpoint=None, tracker=None) -> RunResult:
     """Run one experiment end to end and write runs/<task>/<run_id>/ (checkpointed every round).
 
     With `checkpoint` (pipeline.checkpoint.Checkpoint, see resume_experiment) the run continues
-    after the checkpoint's round instead of starting over.
+    after the checkpoint's round instead of starting over. `tracker` replaces the MLflow tracker
+    the config asks for (a sweep cell records its calls and the sweep's driver replays them).
     """
     wall_start = time.perf_counter()
     from pipeline.executor import make_executor, prepare_executor
@@ -217,11 +221,11 @@ def run_experiment(config: ExperimentConfig, run_id: str | None = None, console=
     previous_seconds = state.elapsed_seconds
 
     experiment = config.tracking.experiment or f"radium-{config.task}"
-    tracker = make_tracker(config.tracking.enabled, config.tracking.uri, experiment, run_id,
-                           tags={"task": config.task, "method": config.method,
-                                 "seed": str(config.seed), "radium.run_id": run_id,
-                                 "executor": config.executor},
-                           resume_run_id=state.mlflow_run_id if checkpoint is not None else None)
+    tracker = tracker or make_tracker(
+        config.tracking.enabled, config.tracking.uri, experiment, run_id,
+        tags={"task": config.task, "method": config.method, "seed": str(config.seed),
+              "radium.run_id": run_id, "executor": config.executor},
+        resume_run_id=state.mlflow_run_id if checkpoint is not None else None)
     state.mlflow_run_id = tracker.run_id
     if checkpoint is None:
         tracker.log_params({**config.flat_params(), "task.theta_dim": task.theta_dim,
@@ -258,46 +262,93 @@ def run_experiment(config: ExperimentConfig, run_id: str | None = None, console=
                 if row["round"] > logged:
                     tracker.log_metrics({k: v for k, v in row.items() if k != "round"}, step=row["round"])
 
-        with RoundDisplay(config.rounds, f"{config.task}/{config.method}",
-                          enabled=config.output.progress, console=console,
-                          first_round=first_round) as display:
-            for i in range(first_round, config.rounds + 1):
-                round_start = time.perf_counter()
-                schedule = round_schedule(method, i, config.rounds, config.quench_rounds,
-                                          config.tempering_alpha)
-                tau = float(schedule.tau)
-                repair_noise, predict_noise = (bool(schedule.repair_stochastic),
-                                               bool(schedule.predict_stochastic))
-                m: dict[str, float] = {"tau": tau, "repair/noise": float(repair_noise),
-                                       "predict/noise": float(predict_noise)}
-                if method.repair:
-                    res = executor.advance("repair", i, tau, repair_noise, state.phis)
-                    _check_finite(task.name, "repair log-density", res.logdensity, i)
-                    state.thetas, state.theta_logdensity = res.positions, res.logdensity
-                    m.update(_population_metrics("repair", res))
-                if method.predict:
-                    res = executor.advance("predict", i, tau, predict_noise, state.thetas)
-                    _check_finite(task.name, "failure log-density", res.logdensity, i)
-                    state.phis, state.phi_logdensity = res.positions, res.logdensity
-                    m.update(_population_metrics("predict", res))
-                best = int(np.argmax(state.theta_logdensity)) if method.repair else 0
-                state.best_chain = best
+        with contextlib.ExitStack() as stack:
+            display = stack.enter_context(RoundDisplay(
+                config.rounds, f"{config.task}/{config.method}", enabled=config.output.progress,
+                console=console, first_round=first_round))
+            def schedule_of(i: int):
+                sched = round_schedule(method, i, config.rounds, config.quench_rounds,
+                                       config.tempering_alpha)
+                return float(sched.tau), bool(sched.repair_stochastic), bool(sched.predict_stochastic)
+
+            def submit_repair(i: int):
+                tau, repair_noise, _ = schedule_of(i)
+                return executor.submit("repair", i, tau, repair_noise, state.phis)
+
+            evaluations = ThreadPoolExecutor(max_workers=1, thread_name_prefix="radium-eval")
+            stack.callback(evaluations.shutdown, wait=False, cancel_futures=True)
+
+            def evaluate(i: int, thetas: np.ndarray, phis: np.ndarray, best: int):
+                """Round i's figures of its best policy (runs in a thread, next to round i+1)."""
                 eval_start = time.perf_counter()
-                failure_costs, test_costs = evaluator.costs(state.thetas[best], state.phis, test_phis)
-                m.update(_prefixed("predicted", evaluator.statistics(failure_costs, "failure")))
+                failure_costs, test_costs = evaluator.costs(thetas[best], phis, test_phis)
+                out = _prefixed("predicted", evaluator.statistics(failure_costs, "failure"))
+                repaired = None
                 if i % config.evaluation.test_every == 0 or i == config.rounds:
                     _check_finite(task.name, "test-set cost", test_costs, i)
-                    state.repaired = evaluator.statistics(test_costs, "test")
-                    m.update(_prefixed("test", state.repaired))
-                m["best_chain"] = best
+                    repaired = evaluator.statistics(test_costs, "test")
+                    out.update(_prefixed("test", repaired))
+                out["time/evaluation_seconds"] = time.perf_counter() - eval_start
+                return out, repaired
+
+            last_finish = time.perf_counter()
+
+            def finish(i: int, snapshot: tuple, m: dict, evaluation) -> None:
+                """Round i is complete: take its state, checkpoint it, then log and show it."""
+                nonlocal last_finish
+                metrics, repaired = evaluation.result()
+                m.update(metrics)
+                (state.thetas, state.phis, state.theta_logdensity, state.phi_logdensity,
+                 state.best_chain) = snapshot
+                if repaired is not None:
+                    state.repaired = repaired
+                m["best_chain"] = state.best_chain
                 m["faults/actor_restarts"] = float(getattr(executor, "restarts", 0))
-                m["time/evaluation_seconds"] = time.perf_counter() - eval_start
-                m["time/round_seconds"] = time.perf_counter() - round_start
+                now = time.perf_counter()
+                m["time/round_seconds"], last_finish = now - last_finish, now
                 state.history.append({"round": i, **m})
                 save(i)  # checkpoint first: a round in MLflow is always a round on disk
                 tracker.log_metrics(m, step=i)
                 display.round_done(i, m)
 
+            # Pipelined: round i+1's repair needs only round i's failures, so it is submitted as
+            # soon as round i's prediction is back, and round i is evaluated in a thread while
+            # rounds i+1 runs; round i is checkpointed and logged once its evaluation is done.
+            thetas, phis = state.thetas, state.phis
+            theta_logdensity, phi_logdensity = state.theta_logdensity, state.phi_logdensity
+            loop_start = last_finish = time.perf_counter()
+            pending = submit_repair(first_round) if method.repair and first_round <= config.rounds else None
+            unfinished = None  # (round, snapshot, metrics, evaluation future) awaiting finish
+            for i in range(first_round, config.rounds + 1):
+                tau, repair_noise, predict_noise = schedule_of(i)
+                m: dict[str, float] = {"tau": tau, "repair/noise": float(repair_noise),
+                                       "predict/noise": float(predict_noise)}
+                if method.repair:
+                    res = executor.result(pending)
+                    pending = None
+                    _check_finite(task.name, "repair log-density", res.logdensity, i)
+                    thetas, theta_logdensity = res.positions, res.logdensity
+                    m.update(_population_metrics("repair", res))
+                if unfinished is not None:
+                    finish(*unfinished)
+                    unfinished = None
+                if method.predict:
+                    res = executor.advance("predict", i, tau, predict_noise, thetas)
+                    _check_finite(task.name, "failure log-density", res.logdensity, i)
+                    phis, phi_logdensity = res.positions, res.logdensity
+                    m.update(_population_metrics("predict", res))
+                if method.repair and i < config.rounds:
+                    tau_next, noise_next, _ = schedule_of(i + 1)
+                    pending = executor.submit("repair", i + 1, tau_next, noise_next, phis)
+                best = int(np.argmax(theta_logdensity)) if method.repair else 0
+                snapshot = (thetas, phis, theta_logdensity, phi_logdensity, best)
+                unfinished = (i, snapshot, m, evaluations.submit(evaluate, i, thetas, phis, best))
+            if unfinished is not None:
+                finish(*unfinished)
+
+        timing = {"setup_seconds": loop_start - wall_start,
+                  "round_loop_seconds": time.perf_counter() - loop_start,
+                  "executor_startup": {k: v for k, v in startup.items() if isinstance(v, (int, float))}}
         best = state.best_chain
         final_theta = state.thetas[best]
         failure_costs, _ = evaluator.costs(final_theta, state.phis, test_phis)
@@ -307,7 +358,8 @@ def run_experiment(config: ExperimentConfig, run_id: str | None = None, console=
             initial=state.initial, repaired=state.repaired, final_theta=final_theta,
             best_chain=best, phis=state.phis, phi_logdensity=state.phi_logdensity,
             failure_costs=failure_costs, history=state.history, wall_time=wall, tracker=tracker,
-            experiment=experiment, resumed_from=first_round - 1 if checkpoint is not None else None)
+            experiment=experiment, resumed_from=first_round - 1 if checkpoint is not None else None,
+            timing=timing)
         tracker.log_metrics({**_prefixed("final/initial", state.initial),
                              **_prefixed("final/repaired", state.repaired),
                              "final/wall_time_seconds": wall,

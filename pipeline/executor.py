@@ -42,6 +42,14 @@ class ChainExecutor(Protocol):
                 others: np.ndarray) -> PopulationResult:
         """Run one round (K steps) of `population` ('repair' | 'predict') against `others`."""
 
+    def submit(self, population: str, round_index: int, tau: float, stochastic: bool,
+               others: np.ndarray):
+        """Start what `advance` does and return at once; `result(handle)` waits for it, so the
+        coordinator can evaluate the previous round meanwhile."""
+
+    def result(self, handle) -> PopulationResult:
+        ...
+
     def close(self) -> None:
         ...
 
@@ -97,17 +105,26 @@ class LocalExecutor:
         futures = compile_in_background(jobs)
         self._updates = {name: future.result() for name, future in futures.items()}
 
-    def advance(self, population: str, round_index: int, tau: float, stochastic: bool,
-                others: np.ndarray) -> PopulationResult:
-        import jax
-
+    def submit(self, population: str, round_index: int, tau: float, stochastic: bool,
+               others: np.ndarray):
+        """Dispatch the compiled update (JAX runs it asynchronously) and return its outputs."""
         positions = self._positions[population]
         keys = chain_keys.chain_round_keys(self._seed, POPULATIONS[population],
                                            np.arange(positions.shape[0]), round_index)
         start = time.perf_counter()
-        new_positions, logdensity, info = self._updates[population](
-            keys, positions, np.asarray(others, np.float32), np.float32(tau), np.bool_(stochastic))
-        new_positions, logdensity, info = jax.device_get((new_positions, logdensity, info))
+        out = self._updates[population](keys, positions, np.asarray(others, np.float32),
+                                        np.float32(tau), np.bool_(stochastic))
+        return population, start, out
+
+    def advance(self, population: str, round_index: int, tau: float, stochastic: bool,
+                others: np.ndarray) -> PopulationResult:
+        return self.result(self.submit(population, round_index, tau, stochastic, others))
+
+    def result(self, handle) -> PopulationResult:
+        import jax
+
+        population, start, out = handle
+        new_positions, logdensity, info = jax.device_get(out)
         elapsed = time.perf_counter() - start
         self._positions[population] = np.asarray(new_positions)
         return PopulationResult(
@@ -143,5 +160,6 @@ def make_executor(name: str, problem, method: Method, settings: dict[str, RoundS
         return RayExecutor(problem, method, settings, seed,
                            address=getattr(ray_config, "address", None),
                            chains_per_actor=getattr(ray_config, "chains_per_actor", "auto"),
-                           max_restarts=getattr(ray_config, "max_restarts", 3))
+                           max_restarts=getattr(ray_config, "max_restarts", 3),
+                           pin_cpus=getattr(ray_config, "pin_cpus", "auto"))
     raise ValueError(f"executor must be one of: local, ray; got {name!r}")

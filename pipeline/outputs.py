@@ -54,7 +54,8 @@ def _mean_pairwise_distance(x: np.ndarray) -> float:
 
 def write_run_outputs(*, run_dir: Path, run_id: str, config, task, method, initial, repaired,
                       final_theta, best_chain, phis, phi_logdensity, failure_costs, history,
-                      wall_time, tracker, experiment, resumed_from=None) -> dict[str, Any]:
+                      wall_time, tracker, experiment, resumed_from=None,
+                      timing=None) -> dict[str, Any]:
     import pandas as pd
 
     run_dir.mkdir(parents=True, exist_ok=True)
@@ -70,7 +71,7 @@ def write_run_outputs(*, run_dir: Path, run_id: str, config, task, method, initi
         "run_id": run_id, "task": task.name, "method": config.method, "seed": config.seed,
         "executor": config.executor, "failure_level": task.failure_level,
         "wall_time_seconds": wall_time, "run_dir": str(run_dir),
-        "resumed_from_round": resumed_from,
+        "resumed_from_round": resumed_from, "timing": timing or {},
         "initial": initial, "repaired": repaired, "final_policy_chain": best_chain,
         "failure_set": {"size": int(phis.shape[0]),
                         "failures": int((failure_costs > task.failure_level).sum()),

@@ -37,6 +37,7 @@ import logging
 import math
 import os
 import time
+from dataclasses import dataclass, field
 from typing import Sequence
 
 import numpy as np
@@ -108,6 +109,21 @@ def chain_blocks(num_chains: int, chains_per_actor: int | str, cluster_cpus: flo
             for start in range(0, num_chains, chains_per_actor)]
 
 
+def pin_to_cpu(cpu: int | None) -> None:
+    """Bind every thread of this process to core `cpu` (None: leave the OS scheduler alone).
+
+    Measured here: two unpinned XLA processes each ran a 5-chain power57 round 1.35x slower than
+    two processes pinned to separate cores. Only used on a local Ray that this run started.
+    """
+    if cpu is None or not hasattr(os, "sched_setaffinity"):
+        return
+    for tid in os.listdir("/proc/self/task") if os.path.isdir("/proc/self/task") else [0]:
+        try:
+            os.sched_setaffinity(int(tid), {cpu})
+        except OSError:  # a thread that just ended
+            pass
+
+
 def actor_num_cpus(total_actors: int, cluster_cpus: float) -> float:
     """1 CPU per actor, or an equal share when there are more actors than CPUs (Ray: 1e-4 steps)."""
     share = math.floor(cluster_cpus / max(total_actors, 1) * 1e4) / 1e4
@@ -127,7 +143,8 @@ def _driver_cache_dir() -> str:
     """The driver's JAX persistent cache folder (tests set one), else <project dir>/.jax_cache."""
     import jax
 
-    return jax.config.jax_compilation_cache_dir or str(project_dir() / ".jax_cache")
+    return (jax.config.jax_compilation_cache_dir or os.environ.get("RADIUM_JAX_CACHE_DIR")
+            or str(project_dir() / ".jax_cache"))
 
 
 @ray.remote(num_cpus=1)
@@ -136,8 +153,9 @@ class ChainActor:
 
     def __init__(self, task_name: str, method: Method, settings: RoundSettings, population: int,
                  seed: int, chain_indices: Sequence[int], positions: np.ndarray, state_round: int,
-                 cache_dir: str):
+                 cache_dir: str, cpu: int | None = None):
         start = time.perf_counter()
+        self._cpu = cpu  # bound after start-up: while importing and tracing, any free core helps
         from pipeline.runtime import configure_jax
 
         configure_jax(cache_dir)
@@ -177,6 +195,7 @@ class ChainActor:
     def ready(self, others: np.ndarray) -> dict[str, float]:
         """Compile (or load from the persistent cache) by running one discarded round on the real shapes."""
         _, _, _, seconds = self._run(0, 1.0, True, others)
+        pin_to_cpu(self._cpu)
         return {"build_seconds": self._build_seconds, "first_call_seconds": seconds}
 
     def advance(self, round_index: int, state_round: int, tau: float, stochastic: bool,
@@ -191,6 +210,19 @@ class ChainActor:
                 np.asarray(info.nan_count), np.asarray(info.grad_norm), seconds)
 
 
+@dataclass
+class PendingAdvance:
+    """A submitted round of one population: what to re-run after a fault, and the calls in flight."""
+
+    population: str
+    round_index: int
+    tau: float
+    stochastic: bool
+    others_ref: object  # ray.ObjectRef of the other population's positions
+    start: float  # perf_counter at submit
+    refs: list = field(default_factory=list)
+
+
 class RayExecutor:
     """Both populations' chains in ChainActor blocks (module doc: layout, CPUs, faults).
 
@@ -203,7 +235,7 @@ class RayExecutor:
     def __init__(self, problem, method: Method, settings: dict[str, RoundSettings], seed: int,
                  address: str | None = None, chains_per_actor: int | str = "auto",
                  cache_dir: str | os.PathLike | None = None, max_restarts: int = 3,
-                 reseed_timeout: float = 600.0):
+                 reseed_timeout: float = 600.0, pin_cpus: bool | str = "auto"):
         from envs import make_task
         from envs.registry import task_names
 
@@ -217,6 +249,7 @@ class RayExecutor:
         self._chains_per_actor = chains_per_actor
         self._cache_dir = str(cache_dir) if cache_dir is not None else _driver_cache_dir()
         self._max_restarts, self._reseed_timeout = int(max_restarts), float(reseed_timeout)
+        self._pin_cpus = pin_cpus
         self._actors: dict[str, list] = {}
         self._blocks: dict[str, list[tuple[int, int]]] = {}
         self._shapes: dict[str, tuple[int, ...]] = {}
@@ -252,12 +285,17 @@ class RayExecutor:
         options = {"num_cpus": actor_num_cpus(total, cpus), "max_restarts": self._max_restarts,
                    "max_task_retries": 0,  # a lost call is re-run by the driver after re-seeding
                    "runtime_env": {"env_vars": actor_env_vars()}}
+        cores = sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else []
+        pin = self._pin_cpus is True or (self._pin_cpus == "auto" and self._owns_ray and cores)
         for name, pop_id in POPULATIONS.items():
+            # actor k of each population on core k: the populations take turns, so never two at once
             self._actors[name] = [
                 ChainActor.options(**options).remote(
                     self._task_name, self._method, self._settings[name], pop_id, self._seed,
-                    list(range(a, b)), positions[name][a:b], int(state_round), self._cache_dir)
-                for a, b in self._blocks[name]]
+                    list(range(a, b)), positions[name][a:b], int(state_round), self._cache_dir,
+                    cores[k % len(cores)] if pin and cores else None)
+                for k, (a, b) in enumerate(self._blocks[name])]
+        self.startup["pinned"] = float(bool(pin))
         self._shapes = shapes
         other = {"repair": ray.put(positions["predict"]), "predict": ray.put(positions["repair"])}
         # one actor per distinct kernel compiles first, the rest then hit the persistent cache
@@ -309,19 +347,28 @@ class RayExecutor:
                 raise ChainActorError(f"task {self._task_name}: a chain actor is gone for good "
                                       f"(ray.max_restarts={self._max_restarts} used up?): {err}") from err
 
-    def advance(self, population: str, round_index: int, tau: float, stochastic: bool,
-                others: np.ndarray) -> PopulationResult:
+    def submit(self, population: str, round_index: int, tau: float, stochastic: bool,
+               others: np.ndarray) -> "PendingAdvance":
+        """Start round `round_index` of `population` on its actors; `result` waits for it."""
         if population not in self._actors:
             raise ValueError(f"population must be one of {', '.join(POPULATIONS)} after "
                              f"set_populations; got {population!r}")
-        start = time.perf_counter()
-        others_ref = ray.put(np.asarray(others, np.float32))  # once, shared by every actor
+        pending = PendingAdvance(population, int(round_index), float(tau), bool(stochastic),
+                                 ray.put(np.asarray(others, np.float32)), time.perf_counter())
+        self._launch(pending)
+        return pending
+
+    def _launch(self, pending: "PendingAdvance") -> None:
+        pending.refs = [actor.advance.remote(pending.round_index, self._state_round[pending.population],
+                                             pending.tau, pending.stochastic, pending.others_ref)
+                        for actor in self._actors[pending.population]]
+
+    def result(self, pending: "PendingAdvance") -> PopulationResult:
+        """The chains after the submitted round, gathered in chain order (re-runs it after a fault)."""
+        population, round_index = pending.population, pending.round_index
         while True:
-            refs = [actor.advance.remote(int(round_index), self._state_round[population], float(tau),
-                                         bool(stochastic), others_ref)
-                    for actor in self._actors[population]]
             try:
-                blocks = self._get(refs, population, round_index)
+                blocks = self._get(pending.refs, population, round_index)
                 break
             except (ray.exceptions.RayActorError, ChainStateLost) as err:
                 self.restarts += 1
@@ -333,15 +380,20 @@ class RayExecutor:
                             "running the round again", round_index, type(err).__name__,
                             self._state_round[population])
                 self._reseed()
+                self._launch(pending)
         positions, logdensity, acceptance, nans, grad_norm, seconds = zip(*blocks)
         result = PopulationResult(
             positions=np.concatenate(positions), logdensity=np.concatenate(logdensity),
             acceptance_rate=np.concatenate(acceptance), nan_count=np.concatenate(nans),
             grad_norm=np.concatenate(grad_norm), compute_seconds=max(seconds))
-        result.overhead_seconds = max(time.perf_counter() - start - result.compute_seconds, 0.0)
+        result.overhead_seconds = max(time.perf_counter() - pending.start - result.compute_seconds, 0.0)
         self._positions[population] = result.positions
-        self._state_round[population] = int(round_index)
+        self._state_round[population] = round_index
         return result
+
+    def advance(self, population: str, round_index: int, tau: float, stochastic: bool,
+                others: np.ndarray) -> PopulationResult:
+        return self.result(self.submit(population, round_index, tau, stochastic, others))
 
     def _kill_actors(self) -> None:
         for actors in self._actors.values():

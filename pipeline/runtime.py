@@ -1,7 +1,8 @@
 """Process set-up shared by the CLI, tests and benchmarks: project folder and JAX's caches.
 
 Called once before the first JAX computation so every kernel compiles once per machine
-(JAX's persistent compilation cache lives in <project dir>/.jax_cache).
+(JAX's persistent compilation cache lives in <project dir>/.jax_cache, or $RADIUM_JAX_CACHE_DIR:
+on a cluster, a folder every node shares).
 """
 
 from __future__ import annotations
@@ -24,7 +25,9 @@ def configure_jax(cache_dir: str | Path | None = None) -> None:
         return
     import jax
 
-    cache = Path(cache_dir) if cache_dir is not None else project_dir() / ".jax_cache"
+    if cache_dir is None:
+        cache_dir = os.environ.get("RADIUM_JAX_CACHE_DIR") or project_dir() / ".jax_cache"
+    cache = Path(cache_dir)
     cache.mkdir(parents=True, exist_ok=True)
     jax.config.update("jax_compilation_cache_dir", str(cache))
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)

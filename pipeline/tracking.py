@@ -94,10 +94,63 @@ class MlflowTracker:
     def end(self, status: str = "FINISHED") -> None:
         self._client.set_terminated(self.run_id, status=status)
 
+    def log_metric_rows(self, rows: list[tuple[Mapping[str, float], int]]) -> None:
+        """Many steps' metrics in as few batches as MLflow allows (1000 values each)."""
+        from mlflow.entities import Metric
+
+        now = int(time.time() * 1000)
+        items = [Metric(k, float(v), now, step) for metrics, step in rows for k, v in metrics.items()
+                 if v is not None and math.isfinite(float(v))]
+        for i in range(0, len(items), 1000):
+            self._client.log_batch(self.run_id, metrics=items[i:i + 1000])
+
     def last_step(self, key: str) -> int:
         """The highest step logged for metric `key` (-1 if none): a resumed run skips those."""
         history = self._client.get_metric_history(self.run_id, key)
         return max((m.step for m in history), default=-1)
+
+
+class RecordingTracker:
+    """Records what a run would log, as plain data, for another process to replay into MLflow
+    (a sweep cell runs in a Ray worker; only the sweep's driver writes to the tracking store)."""
+
+    uri: str | None = None
+    experiment_id: str | None = None
+    run_id: str | None = None
+
+    def __init__(self):
+        self.params: dict[str, Any] = {}
+        self.metric_rows: list[tuple[dict[str, float], int]] = []
+        self.tags: dict[str, str] = {}
+        self.artifact_dirs: list[str] = []
+        self.status: str | None = None
+
+    def log_params(self, params: Mapping[str, Any]) -> None:
+        self.params.update({k: _param_text(v) for k, v in params.items()})
+
+    def log_metrics(self, metrics: Mapping[str, float], step: int | None = None) -> None:
+        self.metric_rows.append(({k: float(v) for k, v in metrics.items() if v is not None}, step or 0))
+
+    def set_tags(self, tags: Mapping[str, str]) -> None:
+        self.tags.update({k: str(v) for k, v in tags.items()})
+
+    def log_artifacts(self, folder: Path) -> None:
+        self.artifact_dirs.append(str(folder))
+
+    def end(self, status: str = "FINISHED") -> None:
+        self.status = status
+
+    def last_step(self, key: str) -> int:
+        return -1
+
+    def replay(self, into: "MlflowTracker") -> None:
+        into.log_params(self.params)
+        if self.tags:
+            into.set_tags(self.tags)
+        into.log_metric_rows(self.metric_rows)
+        for folder in self.artifact_dirs:
+            into.log_artifacts(Path(folder))
+        into.end(self.status or "FAILED")
 
 
 def _param_text(value: Any) -> str:

@@ -12,7 +12,7 @@ from pipeline.cli import main
 from pipeline.config import load_config
 from pipeline.coordinator import run_experiment
 
-SMALL = ["rounds=4", "steps_per_round=3", "chains=4", "quench_rounds=1",
+SMALL = ["executor=local", "rounds=4", "steps_per_round=3", "chains=4", "quench_rounds=1",
          "evaluation.test_set_size=64", "output.progress=false"]
 
 

@@ -23,7 +23,7 @@ ray = pytest.importorskip("ray")
 
 from pipeline.ray_executor import actor_num_cpus, chain_blocks  # noqa: E402
 
-SMALL = ["rounds=3", "steps_per_round=2", "quench_rounds=1", "evaluation.test_set_size=32",
+SMALL = ["executor=local", "rounds=3", "steps_per_round=2", "quench_rounds=1", "evaluation.test_set_size=32",
          "tracking.enabled=false", "output.progress=false"]
 RTOL, ATOL = 1e-5, 1e-6
 ACCEPTANCE_ATOL = 1e-4
@@ -143,7 +143,7 @@ def test_config_chains_per_actor(value, expected):
     config = load_config("power14", ["executor=ray", f"ray.chains_per_actor={value}"])
     assert config.executor == "ray" and config.ray.chains_per_actor == expected
     assert load_config("power14").ray.chains_per_actor == "auto"
-    assert load_config("power14").executor == "local"
+    assert load_config("power14").executor == "ray"  # the default of make experiment
 
 
 @pytest.mark.parametrize("override,fragment", [

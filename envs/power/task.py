@@ -19,12 +19,13 @@ gencost's constant term is excluded, and is zero in both cases).
 
 from __future__ import annotations
 
+import statistics
+
 import functools
 
 import jax
 import jax.numpy as jnp
 import numpy as np
-from scipy.stats import norm
 
 from envs import priors
 from envs.power.case_data import SOURCE, load_case
@@ -68,7 +69,7 @@ def make_power_task(case: str, penalty: float = 500.0, n_iter: int = 7, tol: flo
     lo = np.concatenate([data.gen_pmin, data.vmin[vb], data.load_p_min, data.load_q_min])
     hi = np.concatenate([data.gen_pmax, data.vmax[vb], data.load_p_max, data.load_q_max])
     lo32, hi32 = jnp.asarray(lo, F32), jnp.asarray(hi, F32)
-    mu = float(-norm.ppf(LINE_FAILURE_PROBABILITY))
+    mu = -statistics.NormalDist().inv_cdf(LINE_FAILURE_PROBABILITY)  # (scipy.stats: 2 s to import)
 
     c2, c1 = (jnp.asarray(v, F32)[:, None] for v in (data.cost_c2, data.cost_c1))
     gen_cost_max = float(np.sum(np.maximum(

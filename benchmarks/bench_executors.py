@@ -1,0 +1,131 @@
+"""executor=local vs executor=ray (chains_per_actor=auto and 1), side by side, on one machine.
+
+Each run is a fresh `python -m pipeline experiment TASK` process with the paper's hyperparameters
+and MLflow tracking on (its own SQLite store), so Ray's start-up, compilation and logging are
+all counted. Per run: wall time, setup and round-loop time, time until all actors are ready,
+and the peak of the summed RSS of the whole process tree (driver, Ray's daemons, actors),
+sampled every 0.2 s. "cold": an empty JAX compilation cache; "warm": the cache those runs
+filled. Layouts alternate within each repeat, so slow phases of a noisy machine hit all alike;
+ratios are of medians over the warm repeats.
+Usage: .venv/bin/python benchmarks/bench_executors.py [--task power57] [--repeats 3] [key=value ...]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shutil
+import statistics
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+import psutil
+
+ROOT = Path(__file__).resolve().parent.parent
+LAYOUTS = {"local": ["executor=local"],
+           "ray_auto": ["executor=ray", "ray.chains_per_actor=auto"],
+           "ray_1": ["executor=ray", "ray.chains_per_actor=1"]}
+
+
+def _tree_rss(root: psutil.Process) -> int:
+    total = 0
+    for proc in [root, *root.children(recursive=True)]:
+        try:
+            total += proc.memory_info().rss
+        except psutil.Error:
+            pass
+    return total
+
+
+def run_once(task: str, project: Path, cache: Path, overrides: list[str]) -> dict:
+    env = {**os.environ, "RADIUM_PROJECT_DIR": str(project), "RADIUM_JAX_CACHE_DIR": str(cache)}
+    env.pop("RAY_ADDRESS", None)
+    with tempfile.TemporaryFile("w+") as log:
+        start = time.perf_counter()
+        proc = subprocess.Popen([sys.executable, "-m", "pipeline", "experiment", task,
+                                 "--no-progress", *overrides], cwd=ROOT, env=env, stdout=log,
+                                stderr=subprocess.STDOUT)
+        peak, done = [0], threading.Event()
+
+        def sample():
+            root = psutil.Process(proc.pid)
+            while not done.is_set():
+                try:
+                    peak[0] = max(peak[0], _tree_rss(root))
+                except psutil.Error:
+                    return
+                done.wait(0.2)
+
+        sampler = threading.Thread(target=sample, daemon=True)
+        sampler.start()
+        proc.wait()
+        wall = time.perf_counter() - start
+        done.set()
+        sampler.join()
+        if proc.returncode:
+            log.seek(0)
+            raise SystemExit(f"{overrides} failed:\n{log.read()[-3000:]}")
+    summaries = sorted((project / "runs" / task).glob("*/summary.json"), key=os.path.getmtime)
+    summary = json.loads(summaries[-1].read_text())
+    timing = summary["timing"]
+    return {"wall_s": wall, "setup_s": timing["setup_seconds"],
+            "round_loop_s": timing["round_loop_seconds"],
+            "actors_ready_s": timing["executor_startup"].get("ready_seconds"),
+            "actors": timing["executor_startup"].get("actors"),
+            "peak_tree_rss_mb": peak[0] / 1024**2,
+            "test_failure_rate": summary["repaired"]["failure_rate"],
+            "test_mean_cost": summary["repaired"]["mean_cost"]}
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser()
+    parser.add_argument("--task", default="power57")
+    parser.add_argument("--repeats", type=int, default=3, help="warm runs per layout")
+    parser.add_argument("--layouts", default=",".join(LAYOUTS))
+    parser.add_argument("overrides", nargs="*", help="config overrides for every run")
+    args = parser.parse_args()
+    layouts = args.layouts.split(",")
+    rows = []
+    with tempfile.TemporaryDirectory() as tmp:
+        project = Path(tmp)
+        for repeat in range(args.repeats + 1):
+            for layout in layouts:
+                kind = "cold" if repeat == 0 else "warm"
+                cache = project / (f"cache-cold-{layout}" if kind == "cold" else "cache-warm")
+                row = {"layout": layout, "cache": kind,
+                       **run_once(args.task, project, cache, LAYOUTS[layout] + args.overrides)}
+                rows.append(row)
+                print(json.dumps(row), flush=True)
+                if kind == "cold":  # seed the shared warm cache with this layout's kernels
+                    shutil.copytree(cache, project / "cache-warm", dirs_exist_ok=True)
+
+    def median(layout, cache, key):
+        values = [r[key] for r in rows if r["layout"] == layout and r["cache"] == cache
+                  and r[key] is not None]
+        return statistics.median(values) if values else None
+
+    table = {}
+    for layout in layouts:
+        table[layout] = {f"{key}_{cache}": median(layout, cache, key)
+                         for cache in ("cold", "warm")
+                         for key in ("wall_s", "setup_s", "round_loop_s", "actors_ready_s",
+                                     "peak_tree_rss_mb")}
+    base = table[layouts[0]]
+    for layout in layouts:
+        for key in ("wall_s_warm", "round_loop_s_warm", "wall_s_cold"):
+            table[layout][f"{key}_ratio_to_{layouts[0]}"] = table[layout][key] / base[key]
+    out = ROOT / "benchmarks" / "results" / f"executors_{args.task}.json"
+    out.write_text(json.dumps({"task": args.task, "overrides": args.overrides,
+                               "cpus": len(os.sched_getaffinity(0)), "medians": table,
+                               "runs": rows}, indent=2))
+    print(json.dumps(table, indent=2))
+    print(f"wrote {out}")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,203 @@
+"""`make sweep`: a method x seed grid run as concurrent Ray tasks, tracked as one parent MLflow run.
+
+Each cell is one ordinary experiment (executor=local: its chains vectorised inside one Ray worker
+process, XLA on one core), so a 2-core laptop runs two cells at a time and a cluster as many as
+it has CPUs. A cell records what it would log (tracking.RecordingTracker) and returns it with its
+summary; the driver alone writes MLflow: one parent run for the sweep and a nested run per cell,
+and a table of the test metrics (mean and std over seeds, per method) to the parent run and to
+runs/<task>/sweep-<id>/results.csv. A cell whose worker dies is retried by Ray and resumes from
+its own checkpoint.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Sequence
+
+import numpy as np
+
+from pipeline.config import METHOD_NAMES, ConfigError, ExperimentConfig, load_config
+
+TABLE_METRICS = ("failure_rate", "mean_cost", "p99_cost", "max_cost")
+
+
+@dataclass
+class SweepResult:
+    sweep_id: str
+    sweep_dir: Path
+    cells: list[dict[str, Any]]  # one row per (method, seed)
+    table: list[dict[str, Any]]  # one row per method: mean / std over seeds
+    parent_run_id: str | None
+
+
+def parse_list(name: str, text: str, allowed: Sequence[str] | None = None, kind=str) -> list:
+    """'a,b,c' -> ['a', 'b', 'c'], checked against `allowed` (or converted with `kind`)."""
+    items = [t.strip() for t in str(text).split(",") if t.strip()]
+    if not items:
+        raise ConfigError(f"{name} must be a comma-separated list, got {text!r}")
+    out = []
+    for item in items:
+        if allowed is not None and item not in allowed:
+            raise ConfigError(f"{name}: {item!r} is not one of {', '.join(allowed)}")
+        try:
+            out.append(kind(item))
+        except ValueError:
+            raise ConfigError(f"{name}: {item!r} is not a {kind.__name__}") from None
+    if len(set(out)) != len(out):
+        raise ConfigError(f"{name} lists an entry twice: {text!r}")
+    return out
+
+
+def cell_configs(task: str, methods: Sequence[str], seeds: Sequence[int],
+                 overrides: Sequence[str] = ()) -> list[ExperimentConfig]:
+    """Every cell's validated config (all checked before any work starts)."""
+    return [load_config(task, [*overrides, f"method={m}", f"seed={s}", "executor=local",
+                               "output.progress=false"])
+            for m in methods for s in seeds]
+
+
+def _run_cell(config_dict: dict, run_id: str) -> dict:
+    """One cell, inside a Ray worker: run (or resume, after a retry) and return plain data."""
+    from pipeline.checkpoint import CHECKPOINT_FILE
+    from pipeline.config import config_from_dict
+    from pipeline.coordinator import resume_experiment, run_dir_for, run_experiment
+    from pipeline.runtime import configure_jax
+    from pipeline.tracking import RecordingTracker
+
+    configure_jax()
+    config = config_from_dict(config_dict)
+    recorder = RecordingTracker()
+    run_dir = run_dir_for(config, run_id)
+    from rich.console import Console
+
+    quiet = Console(stderr=True, quiet=True)
+    if (run_dir / CHECKPOINT_FILE).exists() and not (run_dir / "summary.json").exists():
+        result = resume_experiment(run_id, task=config.task, console=quiet,  # a retried cell
+                                   tracker=recorder)
+    else:
+        result = run_experiment(config, run_id=run_id, console=quiet, tracker=recorder)
+    return {"summary": result.summary, "record": recorder}
+
+
+def run_sweep(task: str, methods: Sequence[str], seeds: Sequence[int],
+              overrides: Sequence[str] = (), address: str | None = None, console=None) -> SweepResult:
+    import pandas as pd
+    import ray
+    from rich.console import Console
+
+    from hardware_export.atomic import atomic_path, write_json
+    from pipeline.coordinator import new_run_id, run_dir_for
+    from pipeline.runtime import configure_jax
+    from pipeline.ray_executor import _driver_cache_dir, actor_env_vars, ensure_ray
+    from pipeline.tracking import MlflowTracker, make_tracker
+
+    console = console or Console(stderr=True)
+    configs = cell_configs(task, methods, seeds, overrides)
+    first = configs[0]
+    sweep_id = f"sweep-{new_run_id()}"
+    sweep_dir = run_dir_for(first, sweep_id)
+    experiment = first.tracking.experiment or f"radium-{task}"
+    parent = make_tracker(first.tracking.enabled, first.tracking.uri, experiment, sweep_id,
+                          tags={"task": task, "radium.sweep_id": sweep_id,
+                                "methods": ",".join(methods), "seeds": ",".join(map(str, seeds))})
+    parent.log_params({"task": task, "methods": ",".join(methods),
+                       "seeds": ",".join(map(str, seeds)), "overrides": " ".join(overrides),
+                       "cells": len(configs)})
+    owns_ray = ensure_ray(address or first.ray.address)
+    configure_jax()
+    env = {**actor_env_vars(), "RADIUM_JAX_CACHE_DIR": _driver_cache_dir()}  # one cache for all
+    remote = ray.remote(num_cpus=1, max_retries=2)(_run_cell).options(runtime_env={"env_vars": env})
+    start = time.perf_counter()
+    status = "FAILED"
+    pending = {}
+    try:
+        for config in configs:
+            run_id = f"{sweep_id}-{config.method}-s{config.seed}"
+            pending[remote.remote(config.to_dict(), run_id)] = (config, run_id)
+        cells = []
+        while pending:
+            done, _ = ray.wait(list(pending), num_returns=1)
+            config, run_id = pending.pop(done[0])
+            out = ray.get(done[0])
+            summary, record = out["summary"], out["record"]
+            if first.tracking.enabled:
+                child = MlflowTracker(first.tracking.uri, experiment, run_id,
+                                      tags={"task": task, "method": config.method,
+                                            "seed": str(config.seed), "radium.run_id": run_id,
+                                            "radium.sweep_id": sweep_id, "executor": "local"},
+                                      parent_run_id=parent.run_id)
+                summary["mlflow"] = {"tracking_uri": child.uri, "experiment": experiment,
+                                     "experiment_id": child.experiment_id, "run_id": child.run_id,
+                                     "parent_run_id": parent.run_id}
+                write_json(Path(summary["run_dir"]) / "summary.json", summary)
+                record.replay(child)
+            row = {"method": config.method, "seed": config.seed, "run_id": run_id,
+                   "mlflow_run_id": summary["mlflow"].get("run_id"),
+                   "wall_time_seconds": summary["wall_time_seconds"],
+                   "predicted_failures": summary["failure_set"]["failures"],
+                   "failure_mean_pairwise_distance": summary["failure_set"]["mean_pairwise_distance"],
+                   **{f"initial_{k}": summary["initial"][k] for k in TABLE_METRICS},
+                   **{f"test_{k}": summary["repaired"][k] for k in TABLE_METRICS}}
+            cells.append(row)
+            console.print(f"[{len(cells)}/{len(configs)}] {config.method} seed {config.seed}: test "
+                          f"FR {row['test_failure_rate']:.3f}, mean {row['test_mean_cost']:.3f}, "
+                          f"p99 {row['test_p99_cost']:.3f} ({row['wall_time_seconds']:.0f} s)",
+                          highlight=False)
+        cells.sort(key=lambda r: (list(methods).index(r["method"]), r["seed"]))
+        table = results_table(cells, methods)
+        sweep_dir.mkdir(parents=True, exist_ok=True)
+        with atomic_path(sweep_dir / "cells.csv") as tmp:
+            pd.DataFrame(cells).to_csv(tmp, index=False)
+        with atomic_path(sweep_dir / "results.csv") as tmp:
+            pd.DataFrame(table).to_csv(tmp, index=False)
+        write_json(sweep_dir / "sweep.json", {
+            "sweep_id": sweep_id, "task": task, "methods": list(methods), "seeds": list(seeds),
+            "overrides": list(overrides), "wall_time_seconds": time.perf_counter() - start,
+            "mlflow_parent_run_id": parent.run_id, "results": table})
+        parent.log_metrics({f"{row['method']}/{key}": value for row in table
+                            for key, value in row.items() if key not in ("method", "seeds")})
+        parent.log_metrics({"sweep/wall_time_seconds": time.perf_counter() - start})
+        parent.log_artifacts(sweep_dir)
+        status = "FINISHED"
+        print_table(console, task, table)
+        return SweepResult(sweep_id, sweep_dir, cells, table, parent.run_id)
+    except KeyboardInterrupt:
+        status = "KILLED"
+        for ref in pending:
+            ray.cancel(ref, force=True)
+        raise
+    finally:
+        parent.end(status)
+        if owns_ray:
+            ray.shutdown()
+
+
+def results_table(cells: list[dict[str, Any]], methods: Sequence[str]) -> list[dict[str, Any]]:
+    """Per method: mean and (sample, ddof=1) std over seeds of the test metrics."""
+    table = []
+    for method in methods:
+        rows = [c for c in cells if c["method"] == method]
+        out: dict[str, Any] = {"method": method, "seeds": len(rows)}
+        for key in [f"test_{k}" for k in TABLE_METRICS] + ["predicted_failures",
+                                                           "failure_mean_pairwise_distance"]:
+            values = np.array([r[key] for r in rows], float)
+            out[f"{key}_mean"] = float(values.mean())
+            out[f"{key}_std"] = float(values.std(ddof=1)) if len(values) > 1 else 0.0
+        table.append(out)
+    return table
+
+
+def print_table(console, task: str, table: list[dict[str, Any]]) -> None:
+    from rich.table import Table
+
+    view = Table(title=f"{task}: test metrics, mean ± std over seeds")
+    for column in ("method", "seeds", "failure rate", "mean cost", "p99 cost"):
+        view.add_column(column, justify="right")
+    for row in table:
+        view.add_row(row["method"], str(row["seeds"]),
+                     f"{row['test_failure_rate_mean']:.3f} ± {row['test_failure_rate_std']:.3f}",
+                     f"{row['test_mean_cost_mean']:.3f} ± {row['test_mean_cost_std']:.3f}",
+                     f"{row['test_p99_cost_mean']:.3f} ± {row['test_p99_cost_std']:.3f}")
+    console.print(view)
