@@ -48,6 +48,8 @@ sweep: setup
 bench: setup
 	$(PY) benchmarks/bench_powerflow.py
 	$(PY) benchmarks/bench_experiment.py
+	$(PY) benchmarks/bench_executors.py
+	$(PY) benchmarks/bench_overhead.py
 
 mlflow-ui: setup
 	MLFLOW_SERVER_ENABLE_JOB_EXECUTION=false $(VENV)/bin/mlflow ui --backend-store-uri sqlite:///mlflow.db \

@@ -31,4 +31,4 @@ ray:                  # executor=ray only
   address: null       # null: $RAY_ADDRESS if set, else start a local Ray on this machine's cores
   chains_per_actor: auto  # n chains per actor (1: one actor per chain), or auto: min(chains, CPUs) actors per population
   max_restarts: 3     # actor deaths survived (restart, re-seed from the last round, run it again)
-  pin_cpus: auto      # bind actor k of each population to core k (auto: only on a local Ray this run starts)
+  pin_cpus: false     # bind actor k of each population to core k (auto: only on a local Ray this run starts)

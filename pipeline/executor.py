@@ -161,5 +161,5 @@ def make_executor(name: str, problem, method: Method, settings: dict[str, RoundS
                            address=getattr(ray_config, "address", None),
                            chains_per_actor=getattr(ray_config, "chains_per_actor", "auto"),
                            max_restarts=getattr(ray_config, "max_restarts", 3),
-                           pin_cpus=getattr(ray_config, "pin_cpus", "auto"))
+                           pin_cpus=getattr(ray_config, "pin_cpus", False))
     raise ValueError(f"executor must be one of: local, ray; got {name!r}")

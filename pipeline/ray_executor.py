@@ -235,7 +235,7 @@ class RayExecutor:
     def __init__(self, problem, method: Method, settings: dict[str, RoundSettings], seed: int,
                  address: str | None = None, chains_per_actor: int | str = "auto",
                  cache_dir: str | os.PathLike | None = None, max_restarts: int = 3,
-                 reseed_timeout: float = 600.0, pin_cpus: bool | str = "auto"):
+                 reseed_timeout: float = 600.0, pin_cpus: bool | str = False):
         from envs import make_task
         from envs.registry import task_names
 

@@ -13,7 +13,7 @@ def test_paper_hyperparameters(task, ep_step, quench):
     assert (c.rounds, c.steps_per_round, c.chains) == (50, 10, 10)
     assert c.repair.step_size == 1e-6 and c.predict.step_size == ep_step
     assert c.quench_rounds == quench and c.tempering_alpha == 5.0
-    assert c.repair.grad_clip == 100.0 and c.method == "r1" and c.executor == "local"
+    assert c.repair.grad_clip == 100.0 and c.method == "r1" and c.executor == "ray"
 
 
 def test_overrides_and_types():

@@ -78,7 +78,7 @@ def test_ray_matches_local(ray_cluster, local_runs, chains, chains_per_actor):
     result = run_experiment(config)
     assert result.summary["executor"] == "ray"
     assert json.loads((result.run_dir / "summary.json").read_text())["config"]["ray"] == {
-        "address": None, "chains_per_actor": chains_per_actor, "max_restarts": 3}
+        "address": None, "chains_per_actor": chains_per_actor, "max_restarts": 3, "pin_cpus": False}
     assert_same_run(result, local_runs[chains])
     assert ray.is_initialized()  # the session's cluster is not the executor's to shut down
 
