@@ -4,8 +4,8 @@ Each run is a fresh `python -m pipeline experiment TASK` process with the paper'
 and MLflow tracking on (its own SQLite store), so Ray's start-up, compilation and logging are
 all counted. Per run: wall time, setup and round-loop time, time until all actors are ready,
 and the peak of the summed RSS of the whole process tree (driver, Ray's daemons, actors),
-sampled every 0.2 s. "cold": an empty JAX compilation cache; "warm": the cache those runs
-filled. Layouts alternate within each repeat, so slow phases of a noisy machine hit all alike;
+sampled every 0.2 s. "cold": an empty JAX compilation cache; "warm": the cache that layout's
+cold run filled. Layouts alternate within each repeat, so slow phases of a noisy machine hit all alike;
 ratios are of medians over the warm repeats.
 Usage: .venv/bin/python benchmarks/bench_executors.py [--task power57] [--repeats 3] [key=value ...]
 """
@@ -15,7 +15,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import shutil
 import statistics
 import subprocess
 import sys
@@ -96,13 +95,11 @@ def main() -> None:
         for repeat in range(args.repeats + 1):
             for layout in layouts:
                 kind = "cold" if repeat == 0 else "warm"
-                cache = project / (f"cache-cold-{layout}" if kind == "cold" else "cache-warm")
+                cache = project / f"cache-{layout}"  # warm: the cache this layout's cold run filled
                 row = {"layout": layout, "cache": kind,
                        **run_once(args.task, project, cache, LAYOUTS[layout] + args.overrides)}
                 rows.append(row)
                 print(json.dumps(row), flush=True)
-                if kind == "cold":  # seed the shared warm cache with this layout's kernels
-                    shutil.copytree(cache, project / "cache-warm", dirs_exist_ok=True)
 
     def median(layout, cache, key):
         values = [r[key] for r in rows if r["layout"] == layout and r["cache"] == cache

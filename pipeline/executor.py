@@ -54,6 +54,20 @@ class ChainExecutor(Protocol):
         ...
 
 
+@functools.lru_cache(maxsize=1)
+def _jitted_round_keys():
+    import jax
+
+    return jax.jit(chain_keys.chain_round_keys, static_argnums=(0, 1))
+
+
+def round_keys(seed: int, population: int, chain_indices: np.ndarray, round_index: int):
+    """chain_round_keys as one compiled call: un-jitted it is a handful of small JAX dispatches,
+    a few milliseconds per round on the host that the chains would wait for."""
+    return _jitted_round_keys()(int(seed), int(population), np.asarray(chain_indices, np.int32),
+                                np.int32(round_index))
+
+
 @functools.lru_cache(maxsize=32)
 def _jitted_update(task_name: str, method: Method, settings: RoundSettings, population: int):
     import jax
@@ -109,8 +123,8 @@ class LocalExecutor:
                others: np.ndarray):
         """Dispatch the compiled update (JAX runs it asynchronously) and return its outputs."""
         positions = self._positions[population]
-        keys = chain_keys.chain_round_keys(self._seed, POPULATIONS[population],
-                                           np.arange(positions.shape[0]), round_index)
+        keys = round_keys(self._seed, POPULATIONS[population], np.arange(positions.shape[0]),
+                          round_index)
         start = time.perf_counter()
         out = self._updates[population](keys, positions, np.asarray(others, np.float32),
                                         np.float32(tau), np.bool_(stochastic))

@@ -183,10 +183,10 @@ class ChainActor:
     def _run(self, round_index: int, tau: float, stochastic: bool, others: np.ndarray):
         import jax
 
-        from radium_core import keys as chain_keys
+        from pipeline.executor import round_keys
 
-        keys = chain_keys.chain_round_keys(self._seed, self._population, self._indices, round_index)
         start = time.perf_counter()
+        keys = round_keys(self._seed, self._population, self._indices, round_index)
         out = self._update(keys, self._positions, np.asarray(others, np.float32), np.float32(tau),
                            np.bool_(stochastic))
         new_positions, logdensity, info = jax.device_get(out)
