@@ -6,7 +6,6 @@ double integrators, 600 steps, R = 0.5 m, J* = 10) and our 1280-number wind fiel
 
 from __future__ import annotations
 
-import functools
 import math
 
 import jax
@@ -18,6 +17,8 @@ from envs.formation.connectivity import fiedler_value, symmetric_from_pairs
 from envs.formation.task import make_formation_task
 from envs.formation.wind import grid_shape, make_wind_grid, wind_force, wind_lookup, wind_table
 from envs.registry import make_task
+from task_kernels import (check_finite_and_directional_derivative, check_jit_and_batch,
+                          task_kernels as _kernels)
 
 DIMS = {"formation5": (5, 30, 1290), "formation10": (10, 60, 1325)}
 
@@ -27,12 +28,6 @@ def task(request):
     return make_task(request.param)
 
 
-@functools.lru_cache(maxsize=None)
-def _kernels(name: str):
-    """Jitted cost, batched cost, value-and-gradient (both arguments) and simulate of one task."""
-    t = make_task(name)
-    return (jax.jit(t.cost), jax.jit(t.cost_batch),
-            jax.jit(jax.value_and_grad(t.cost, argnums=(0, 1))), jax.jit(t.simulate))
 
 
 def test_layout(task):
@@ -126,34 +121,16 @@ def test_zero_wind_is_the_plain_double_integrator():
 def test_cost_and_gradient():
     """Finite on prior draws; the gradient matches a central difference (float32, loose)."""
     task = make_task("formation5")
-    cost, _, grad, _ = _kernels(task.name)
     theta = task.init_theta(jax.random.key(7), 2)
     phi = task.sample_phi(jax.random.key(8), 2)
     extreme = (theta[0] * 5.0, phi[0] * 30.0)   # drones thrown far outside the arena
-    for th, ph in [(theta[0], phi[0]), (theta[1], phi[1]), extreme]:
-        value, (g_theta, g_phi) = grad(th, ph)
-        assert np.isfinite(float(value))
-        assert np.all(np.isfinite(g_theta)) and np.all(np.isfinite(g_phi))
-    d_theta = jax.random.normal(jax.random.key(9), (task.theta_dim,))
-    d_phi = jax.random.normal(jax.random.key(10), (task.phi_dim,))
-    d_theta, d_phi = d_theta / jnp.linalg.norm(d_theta), d_phi / jnp.linalg.norm(d_phi)
-    eps = 1e-3
-    fd = (cost(theta[1] + eps * d_theta, phi[1] + eps * d_phi)
-          - cost(theta[1] - eps * d_theta, phi[1] - eps * d_phi)) / (2 * eps)
-    _, (g_theta, g_phi) = grad(theta[1], phi[1])
-    analytic = float(g_theta @ d_theta + g_phi @ d_phi)
-    assert float(fd) == pytest.approx(analytic, rel=0.05, abs=0.05)
+    check_finite_and_directional_derivative(
+        task, [(theta[0], phi[0]), (theta[1], phi[1]), extreme], theta[1], phi[1], key=9,
+        eps=1e-3, abs_tol=0.05)
 
 
 def test_jit_matches_eager_and_batch_matches_single():
-    task = make_task("formation5")
-    cost, cost_batch, _, _ = _kernels(task.name)
-    theta = task.init_theta(jax.random.key(11), 3)
-    phi = task.sample_phi(jax.random.key(12), 3)
-    eager = float(task.cost(theta[0], phi[0]))
-    assert float(cost(theta[0], phi[0])) == pytest.approx(eager, rel=1e-4)
-    singles = np.array([float(cost(theta[k], phi[k])) for k in range(3)])
-    np.testing.assert_allclose(np.asarray(cost_batch(theta, phi)), singles, rtol=1e-4)
+    check_jit_and_batch(make_task("formation5"), n=3, key=11, rtol=1e-4)
 
 
 def test_simulate_outputs(task):

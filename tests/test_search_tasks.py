@@ -6,7 +6,6 @@ Why: pins search3v5 / search6v10 / search12v20 to the paper's dims and the resea
 
 from __future__ import annotations
 
-import functools
 
 import jax
 import jax.numpy as jnp
@@ -15,6 +14,8 @@ import pytest
 
 from envs.bezier import bernstein_basis, bezier
 from envs.registry import make_task
+from task_kernels import (check_finite_and_directional_derivative, check_jit_and_batch,
+                          task_kernels as _kernels)
 from envs.search.task import make_search_task
 
 DIMS = {"search3v5": (3, 5, 30, 50, 3.2, 2.0), "search6v10": (6, 10, 60, 100, 4.0, 6.4),
@@ -26,12 +27,6 @@ def task(request):
     return make_task(request.param)
 
 
-@functools.lru_cache(maxsize=None)
-def _kernels(name: str):
-    """Jitted cost, batched cost and value-and-gradient (both arguments) of one task."""
-    t = make_task(name)
-    return (jax.jit(t.cost), jax.jit(t.cost_batch),
-            jax.jit(jax.value_and_grad(t.cost, argnums=(0, 1))), jax.jit(t.simulate))
 
 
 def _still(points: int, xy) -> np.ndarray:
@@ -87,36 +82,17 @@ def test_bezier_endpoints_and_basis():
 def test_cost_and_gradient():
     """Finite everywhere on prior draws; the gradient matches a central difference (float32)."""
     task = make_task("search3v5")
-    cost, _, grad, _ = _kernels(task.name)
     theta = task.init_theta(jax.random.key(3), 4)
     phi = task.sample_phi(jax.random.key(4), 4)
     cases = [(theta[k], phi[k]) for k in range(4)]
     cases.append((theta[0] * 0.0, phi[0] * 0.0))        # everyone on one spot: distance 0
     cases.append((theta[0] * 10.0, phi[0] - 50.0))       # far outside the arena
-    for th, ph in cases:
-        value, (g_theta, g_phi) = grad(th, ph)
-        assert np.isfinite(float(value))
-        assert np.all(np.isfinite(g_theta)) and np.all(np.isfinite(g_phi))
-    d_theta = jax.random.normal(jax.random.key(5), (task.theta_dim,))
-    d_phi = jax.random.normal(jax.random.key(6), (task.phi_dim,))
-    d_theta, d_phi = d_theta / jnp.linalg.norm(d_theta), d_phi / jnp.linalg.norm(d_phi)
-    eps = 2e-3
-    fd = (cost(theta[0] + eps * d_theta, phi[0] + eps * d_phi)
-          - cost(theta[0] - eps * d_theta, phi[0] - eps * d_phi)) / (2 * eps)
-    _, (g_theta, g_phi) = grad(theta[0], phi[0])
-    analytic = float(g_theta @ d_theta + g_phi @ d_phi)
-    assert float(fd) == pytest.approx(analytic, rel=0.05, abs=2e-3)
+    check_finite_and_directional_derivative(task, cases, theta[0], phi[0], key=5, eps=2e-3,
+                                            abs_tol=2e-3)
 
 
 def test_jit_matches_eager_and_batch_matches_single():
-    task = make_task("search3v5")
-    cost, cost_batch, _, _ = _kernels(task.name)
-    theta = task.init_theta(jax.random.key(7), 6)
-    phi = task.sample_phi(jax.random.key(8), 6)
-    eager = float(task.cost(theta[0], phi[0]))
-    assert float(cost(theta[0], phi[0])) == pytest.approx(eager, rel=1e-5, abs=1e-6)
-    singles = np.array([float(cost(theta[k], phi[k])) for k in range(6)])
-    np.testing.assert_allclose(np.asarray(cost_batch(theta, phi)), singles, rtol=1e-5, atol=1e-6)
+    check_jit_and_batch(make_task("search3v5"), n=6, key=7, rtol=1e-5, atol=1e-6)
 
 
 def test_known_answers():

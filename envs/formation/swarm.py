@@ -13,6 +13,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from envs.arena import ArenaMixin
 from envs.bezier import bezier
 from envs.dynamics import double_integrator
 from envs.formation.connectivity import fiedler_value, link_weights, pair_index
@@ -21,7 +22,7 @@ from envs.smooth import safe_norm, softmax, softmin
 
 
 @dataclass(frozen=True)
-class Swarm:
+class Swarm(ArenaMixin):
     """Drone count and the research code's constants (SI units); the arena is centred at 0."""
 
     n: int
@@ -37,21 +38,6 @@ class Swarm:
     sharpness: float = 20.0      # connectivity softmax b over time (research code)
     collision_sharpness: float = 100.0  # collision softmin b over time and pairs (research: 20)
     connectivity_every: int = 1  # lambda_2 on every k-th state (1: all, the research code)
-
-    @property
-    def steps(self) -> int:
-        return int(round(self.duration / self.dt))
-
-    @property
-    def lower(self) -> np.ndarray:
-        return np.array([-self.width / 2, -self.height / 2], np.float32)
-
-    @property
-    def upper(self) -> np.ndarray:
-        return -self.lower
-
-    def times(self) -> np.ndarray:
-        return (np.arange(self.steps + 1) * self.dt).astype(np.float32)
 
     def starts(self) -> np.ndarray:
         """(n, 2) at rest on the line x = -w/2 + R, y = linspace(-h/2 + R, h/2 - R, n)."""

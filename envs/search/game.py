@@ -11,13 +11,14 @@ from dataclasses import dataclass
 import jax.numpy as jnp
 import numpy as np
 
+from envs.arena import ArenaMixin
 from envs.bezier import bezier
 from envs.dynamics import cap_speed, single_integrator
 from envs.smooth import safe_norm, softclip, softmax, softmin
 
 
 @dataclass(frozen=True)
-class SearchGame:
+class SearchGame(ArenaMixin):
     """Arena (centred at 0), agent counts and the research code's game constants (SI units)."""
 
     n_seekers: int
@@ -34,25 +35,9 @@ class SearchGame:
     distance_eps: float = 1e-4   # m^2, safe-norm floor of distances
 
     @property
-    def steps(self) -> int:
-        return int(round(self.duration / self.dt))
-
-    @property
     def max_speed(self) -> float:
         """(width + height) / duration, m/s, for seekers and hiders alike (research code)."""
         return (self.width + self.height) / self.duration
-
-    @property
-    def lower(self) -> np.ndarray:
-        return np.array([-self.width / 2, -self.height / 2], np.float32)
-
-    @property
-    def upper(self) -> np.ndarray:
-        return -self.lower
-
-    def times(self) -> np.ndarray:
-        """(steps + 1,) state times, s."""
-        return (np.arange(self.steps + 1) * self.dt).astype(np.float32)
 
     def starts(self, n: int, side: float) -> np.ndarray:
         """(n, 2) start positions on the left (side=-1) or right (side=+1) edge, spread in y."""
