@@ -322,8 +322,10 @@ class RayExecutor:
         except ray.exceptions.RayTaskError as err:
             if isinstance(err, ChainStateLost):
                 raise
-            raise ChainActorError(f"task {self._task_name}: a {population} chain actor raised in "
-                                  f"round {round_index}: {_error_line(err)}") from err
+            where = ("while starting (building and compiling its kernel)" if population == "start-up"
+                     else f"in round {round_index} ({population})")
+            raise ChainActorError(f"task {self._task_name}: a chain actor raised {where}: "
+                                  f"{_error_line(err)}") from err
         except ray.exceptions.RayActorError as err:
             if population == "start-up":
                 raise ChainActorError(f"task {self._task_name}: a chain actor could not start: {err}") from err

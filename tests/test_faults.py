@@ -32,8 +32,8 @@ from test_ray_executor import assert_same_run  # noqa: E402
 ROOT = Path(__file__).resolve().parent.parent
 PLUGIN = ROOT / "tests" / "plugins" / "fault_tasks.py"
 ROUNDS = 6
-FAULT = [f"rounds={ROUNDS}", "steps_per_round=2", "quench_rounds=2", "chains=4", "ray.chains_per_actor=4",
-         "evaluation.test_set_size=32", "output.progress=false"]
+FAULT = [f"rounds={ROUNDS}", "steps_per_round=3", "quench_rounds=2", "chains=4", "ray.chains_per_actor=4",
+         "evaluation.test_set_size=64", "output.progress=false"]
 
 
 @pytest.fixture(scope="module")
@@ -198,7 +198,7 @@ def test_ctrl_c_stops_actors_and_leaves_a_resumable_run(ray_cluster, tmp_path, m
     assert run.info.status == "KILLED"
 
     monkeypatch.setenv("RADIUM_PROJECT_DIR", str(tmp_path))
-    result = resume_experiment(run_dir.name, ["executor=local"], task="power14_slow")
+    result = resume_experiment(run_dir.name, task="power14_slow")  # on Ray: its kernels are cached
     assert_same_run(result, reference)
 
 

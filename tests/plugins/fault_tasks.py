@@ -4,8 +4,10 @@ power14_slow: power14 whose every batched cost call also spins a scalar loop for
 so its kernels go into the persistent compilation cache; host callbacks would not), so a run's
 rounds last long enough to kill something in the middle. It adds 0 * (a finite number) to the
 cost, under stop_gradient: its numbers are power14's.
-power14_raising: power14 whose simulator raises (inside the compiled kernel, through a host
-callback) from its RAISE_AFTER-th call in a process on, like a simulator that diverges mid-run.
+power14_raising: power14 whose simulator raises when it runs inside a Ray actor (as it is traced
+there), like simulator code that fails on the workers only (a missing dependency, a shape the
+driver never tried). In the driver it is plain power14, so the driver's kernels come from the
+compilation cache and the actors never compile anything: the error comes within seconds.
 """
 
 from __future__ import annotations
@@ -18,21 +20,19 @@ import jax.numpy as jnp
 from envs.registry import make_task, register_task
 
 BUSY_ITERATIONS = 6_000_000  # about 0.1 s on one core of the 2-core CI machine
-RAISE_AFTER = 8
-_calls = {"raising": 0}
 
 
-def _with_callback(name: str, callback):
-    def build():
-        base = make_task("power14")
+def _raising():
+    base = make_task("power14")
 
-        def cost_batch(theta, phi):
-            jax.debug.callback(callback)
-            return base.cost_batch(theta, phi)
+    def cost_batch(theta, phi):
+        import ray
 
-        return dataclasses.replace(base, name=name, cost_batch=cost_batch)
+        if ray.is_initialized() and ray.get_runtime_context().get_actor_id() is not None:
+            raise FloatingPointError("power flow diverged (test simulator failure)")
+        return base.cost_batch(theta, phi)
 
-    return build
+    return dataclasses.replace(base, name="power14_raising", cost_batch=cost_batch)
 
 
 def _slow():
@@ -46,11 +46,5 @@ def _slow():
     return dataclasses.replace(base, name="power14_slow", cost_batch=cost_batch)
 
 
-def _raise_eventually():
-    _calls["raising"] += 1
-    if _calls["raising"] >= RAISE_AFTER:
-        raise FloatingPointError("power flow diverged (test simulator failure)")
-
-
 register_task("power14_slow", _slow)
-register_task("power14_raising", _with_callback("power14_raising", _raise_eventually))
+register_task("power14_raising", _raising)
