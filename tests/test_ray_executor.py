@@ -23,7 +23,8 @@ ray = pytest.importorskip("ray")
 
 from pipeline.ray_executor import actor_num_cpus, chain_blocks  # noqa: E402
 
-SMALL = ["executor=local", "rounds=3", "steps_per_round=2", "quench_rounds=1", "evaluation.test_set_size=32",
+# test_experiment's steps and test-set size: the 4-chain local run reuses its compiled kernels
+SMALL = ["executor=local", "rounds=3", "steps_per_round=3", "quench_rounds=1", "evaluation.test_set_size=64",
          "tracking.enabled=false", "output.progress=false"]
 RTOL, ATOL = 1e-5, 1e-6
 ACCEPTANCE_ATOL = 1e-4

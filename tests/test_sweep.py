@@ -15,18 +15,21 @@ ray = pytest.importorskip("ray")
 
 from pipeline.sweep import parse_list, results_table, run_sweep  # noqa: E402
 
-SMALL = ["rounds=3", "steps_per_round=2", "quench_rounds=1", "chains=4",
-         "evaluation.test_set_size=32"]
+# test_experiment's shapes (chains, steps, test set): the direct run below reuses its kernels
+SMALL = ["rounds=3", "steps_per_round=3", "quench_rounds=1", "chains=4",
+         "evaluation.test_set_size=64"]
 
 
 def test_sweep_grid_table_and_nested_runs(ray_cluster, isolated_project):
     from mlflow.tracking import MlflowClient
 
-    result = run_sweep("power14", ["r1", "gd_a"], [0, 1], SMALL)
-    assert len(result.cells) == 4
+    # one method, two seeds: both cells compile the same kernels at once, one per core (the
+    # per-method grouping of the table is tested on its own below)
+    result = run_sweep("power14", ["r1"], [0, 1], SMALL)
+    assert len(result.cells) == 2
     table = pd.read_csv(result.sweep_dir / "results.csv")
-    assert list(table["method"]) == ["r1", "gd_a"]
-    for method in ("r1", "gd_a"):
+    assert list(table["method"]) == ["r1"]
+    for method in ("r1",):
         summaries = [json.loads((isolated_project / "runs" / "power14" /
                                  f"{result.sweep_id}-{method}-s{seed}" / "summary.json").read_text())
                      for seed in (0, 1)]
@@ -52,11 +55,24 @@ def test_sweep_grid_table_and_nested_runs(ray_cluster, isolated_project):
     assert {"results.csv", "cells.csv", "sweep.json"} <= artifacts
 
     # a cell is an ordinary run: the same numbers as running it directly
-    direct = run_experiment(load_config("power14", SMALL + ["method=gd_a", "seed=1",
+    direct = run_experiment(load_config("power14", SMALL + ["method=r1", "seed=1", "executor=local",
                                                             "tracking.enabled=false",
                                                             "output.progress=false"]))
-    cell = next(c for c in result.cells if c["method"] == "gd_a" and c["seed"] == 1)
+    cell = next(c for c in result.cells if c["method"] == "r1" and c["seed"] == 1)
     np.testing.assert_allclose(cell["test_mean_cost"], direct.summary["repaired"]["mean_cost"], rtol=1e-6)
+
+
+def test_results_table_groups_by_method():
+    def cell(method, seed, value):
+        return {"method": method, "seed": seed, "predicted_failures": 1,
+                "failure_mean_pairwise_distance": 1.0,
+                **{f"test_{k}": value for k in ("failure_rate", "mean_cost", "p99_cost", "max_cost")}}
+
+    cells = [cell("r1", 0, 1.0), cell("gd_a", 0, 10.0), cell("r1", 1, 3.0), cell("gd_a", 1, 30.0)]
+    table = results_table(cells, ["r1", "gd_a"])
+    assert [row["method"] for row in table] == ["r1", "gd_a"]
+    assert table[0]["test_mean_cost_mean"] == 2.0 and table[1]["test_mean_cost_mean"] == 20.0
+    assert table[1]["test_p99_cost_std"] == pytest.approx(np.std([10.0, 30.0], ddof=1))
 
 
 def test_results_table_single_seed_has_zero_std():
