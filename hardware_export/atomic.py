@@ -28,10 +28,11 @@ def atomic_path(path: str | Path) -> Iterator[Path]:
 
 def write_json(path: str | Path, data: Any) -> None:
     with atomic_path(path) as tmp:
-        tmp.write_text(json.dumps(data, indent=2, sort_keys=False, default=_json_default) + "\n")
+        tmp.write_text(json.dumps(data, indent=2, sort_keys=False, default=json_default) + "\n")
 
 
-def _json_default(value):
+def json_default(value):
+    """JSON for numpy scalars and arrays and paths (json.dumps(default=...))."""
     import numpy as np
 
     if isinstance(value, np.generic):

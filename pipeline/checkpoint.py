@@ -17,7 +17,7 @@ from typing import Any
 
 import numpy as np
 
-from hardware_export.atomic import atomic_path
+from hardware_export.atomic import atomic_path, json_default
 
 CHECKPOINT_FILE = "checkpoint.npz"
 SCHEMA_VERSION = 1
@@ -66,7 +66,7 @@ class Checkpoint:
 def save_checkpoint(run_dir: Path, checkpoint: Checkpoint) -> Path:
     """Write run_dir/checkpoint.npz atomically (temporary sibling, then rename)."""
     path = Path(run_dir) / CHECKPOINT_FILE
-    header = json.dumps(checkpoint.header(), default=_json_number)
+    header = json.dumps(checkpoint.header(), default=json_default)
     with atomic_path(path) as tmp:
         with open(tmp, "wb") as f:
             np.savez(f, header=np.array(header),
@@ -118,8 +118,3 @@ def find_run_dir(runs_root: Path, run_id: str, task: str | None = None) -> Path:
                               f"{', '.join(p.parent.name for p in candidates)}; name the task")
     return candidates[0]
 
-
-def _json_number(value):
-    if isinstance(value, np.generic):
-        return value.item()
-    raise TypeError(f"not JSON serialisable: {type(value).__name__}")

@@ -156,7 +156,9 @@ def resume_experiment(run_id: str, overrides: tuple[str, ...] | list[str] = (), 
     from pipeline.checkpoint import CheckpointError, find_run_dir, load_checkpoint
     from pipeline.config import ConfigError, _set_dotted, config_from_dict, parse_override
 
-    runs_dir = Path(ExperimentConfig(task="power14").output.runs_dir)
+    from pipeline.config import OutputConfig
+
+    runs_dir = Path(OutputConfig().runs_dir)  # the run's own config is only known once found
     root = runs_dir if runs_dir.is_absolute() else project_dir() / runs_dir
     run_dir = find_run_dir(root, run_id, task)
     if (run_dir / "summary.json").exists():
