@@ -82,7 +82,9 @@ def _run_cell(config_dict: dict, run_id: str) -> dict:
 
 
 def run_sweep(task: str, methods: Sequence[str], seeds: Sequence[int],
-              overrides: Sequence[str] = (), address: str | None = None, console=None) -> SweepResult:
+              overrides: Sequence[str] = (), address: str | None = None, console=None,
+              tags: dict[str, str] | None = None) -> SweepResult:
+    """Run the grid; `tags` go on the parent MLflow run (a study names itself there)."""
     import pandas as pd
     import ray
     from rich.console import Console
@@ -101,7 +103,8 @@ def run_sweep(task: str, methods: Sequence[str], seeds: Sequence[int],
     experiment = first.tracking.experiment or f"radium-{task}"
     parent = make_tracker(first.tracking.enabled, first.tracking.uri, experiment, sweep_id,
                           tags={"task": task, "radium.sweep_id": sweep_id,
-                                "methods": ",".join(methods), "seeds": ",".join(map(str, seeds))})
+                                "methods": ",".join(methods), "seeds": ",".join(map(str, seeds)),
+                                **(tags or {})})
     parent.log_params({"task": task, "methods": ",".join(methods),
                        "seeds": ",".join(map(str, seeds)), "overrides": " ".join(overrides),
                        "cells": len(configs)})

@@ -1,0 +1,111 @@
+"""make study: the plan file is validated, the report's statistics are right, and a tiny study
+runs end to end into figures, tables and results.md read back from MLflow."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from pipeline.config import ConfigError
+from pipeline.study import load_study_plan
+from pipeline.study_report import failure_diversity, normaliser, orderings
+
+
+def test_study_plan_profiles_and_validation(tmp_path):
+    plan = load_study_plan("laptop")
+    assert plan.tasks == ("power14", "power57", "search6v10", "search12v20", "formation5",
+                          "formation10")
+    assert plan.methods == ("r1", "r0", "gd_a", "gd_r", "l2c") and plan.seeds == (0, 1, 2, 3)
+    assert "power14" not in plan.overrides  # power runs the paper's config as is
+    assert load_study_plan("paper", tasks=["power14"], seeds=[5]).seeds == (5,)
+    with pytest.raises(ConfigError, match="profile 'fast' is not in study.yaml; allowed: paper"):
+        load_study_plan("fast")
+    with pytest.raises(ConfigError, match="tasks: 'power99' is not a task"):
+        load_study_plan("paper", tasks=["power99"])
+    with pytest.raises(ConfigError, match="methods: 'sgd' is not one of"):
+        load_study_plan("paper", methods=["sgd"])
+    bad = tmp_path / "study.yaml"
+    bad.write_text("tasks: [power14]\nmethods: [r1]\nseeds: [0]\nprofiles:\n"
+                   "  p: {power14: [rounds=two]}\n")
+    with pytest.raises(ConfigError, match="rounds"):
+        load_study_plan("p", path=bad)
+    bad.write_text("tasks: [power14]\nmethods: [r1]\nseeds: [0]\nprofile: {}\nprofiles: {p: {}}\n")
+    with pytest.raises(ConfigError, match="unknown key.*profile"):
+        load_study_plan("p", path=bad)
+
+
+def test_normaliser_matches_the_paper_rule():
+    norm = normaliser(values_max=10.0, values_min=2.0)  # m = 2 - 0.2 = 1.8
+    np.testing.assert_allclose(norm([1.8, 10.0, 5.9]), [0.0, 1.0, 0.5])
+    norm = normaliser(values_max=1.0, values_min=-1.0)  # m = -1.1
+    np.testing.assert_allclose(norm([-1.1, 1.0]), [0.0, 1.0])
+
+
+class _Task:
+    failure_level = 0.0
+
+
+def test_failure_diversity_counts_modes_and_spread():
+    reference = {"mean": np.zeros(3), "std": np.ones(3), "mean_distance": 2.0,
+                 "median_distance": 2.0}
+    rng = np.random.default_rng(0)
+    centres = np.array([[5.0, 0, 0], [-5.0, 0, 0]])
+    phis = np.concatenate([c + 0.05 * rng.normal(size=(4, 3)) for c in centres])
+    costs = np.ones(8)
+    out = failure_diversity(_Task(), phis, costs, reference)
+    assert out["failure_modes"] == 2 and out["failing_members"] == 8
+    assert out["failure_spread"] == pytest.approx(
+        np.mean([np.linalg.norm(a - b) for i, a in enumerate(phis) for b in phis[i + 1:]]) / 2.0)
+    costs[:4] = -1.0  # one cluster no longer fails
+    assert failure_diversity(_Task(), phis, costs, reference)["failure_modes"] == 1
+    assert failure_diversity(_Task(), phis, -costs * 0 - 1, reference)["failure_modes"] == 0
+
+
+def test_orderings_report_which_claims_hold():
+    table = [{"task": "t", "method": m, "failure_rate_mean": v}
+             for m, v in (("r1", 0.1), ("gd_a", 0.2), ("gd_r", 0.05), ("r0", 0.3), ("l2c", 0.9))]
+    claims = {c["claim"]: c["holds"] for c in orderings(table)}
+    assert claims == {"R1 <= GD_a": True, "R1 <= GD_r": False, "R0 <= L2C": True}
+
+
+@pytest.mark.slow
+def test_smoke_study_end_to_end(ray_cluster, isolated_project):
+    from mlflow.tracking import MlflowClient
+
+    from pipeline.study import run_study
+    from pipeline.study_report import write_report
+
+    plan = load_study_plan("smoke", tasks=["power14"], methods=["r1"], seeds=[0, 1])
+    out = isolated_project / "docs" / "results"
+    folder = run_study(plan, report=False)
+    record = json.loads((folder / "study.json").read_text())
+    assert list(record["sweeps"]) == ["power14"] and record["wall_time_seconds"] > 0
+    write_report(folder, out_dir=out, runtime_trials=3, runtime_tasks=("power14",))
+    for name in ("comparison.png", "convergence.png"):
+        assert (out / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    cells = pd.read_csv(out / "cells.csv")
+    assert sorted(cells["seed"]) == [0, 1]
+    sweep_cells = pd.read_csv(record["sweeps"]["power14"]["sweep_dir"] + "/cells.csv")
+    # the report reads MLflow; the sweep wrote its own table from the run summaries: they agree
+    np.testing.assert_allclose(sorted(cells["failure_rate"]),
+                               sorted(sweep_cells["test_failure_rate"]), rtol=1e-6)
+    results = pd.read_csv(out / "results.csv")
+    assert results.loc[0, "seeds"] == 2
+    assert 0.0 <= results.loc[0, "p99_cost_normalised_mean"] <= 1.0
+    runtime = pd.read_csv(out / "runtime.csv")
+    assert runtime.loc[0, "task"] == "power14" and runtime.loc[0, "with_ad_mean_s"] > 0
+    page = (out.parent / "results.md").read_text()
+    assert "![comparison](results/comparison.png)" in page and "| power14 | R1 |" in page
+
+    # going on with the same study runs only what it lacks (nothing here), in the same MLflow run
+    again = run_study(plan, report=False, study_id=record["study_id"])
+    assert again == folder
+    client = MlflowClient(tracking_uri=f"sqlite:///{isolated_project / 'mlflow.db'}")
+    run = client.get_run(record["mlflow_run_id"])
+    assert run.info.status == "FINISHED" and run.data.params["overrides.power14"]
+    with pytest.raises(ConfigError, match="continue it with the same"):
+        run_study(load_study_plan("smoke", tasks=["power14"], methods=["r0"], seeds=[0, 1]),
+                  report=False, study_id=record["study_id"])
