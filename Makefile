@@ -10,10 +10,16 @@ EXECUTOR ?=
 ARGS ?=
 RESUME ?=
 METHODS ?= r1,r0,gd_a,gd_r,l2c
+PROFILE ?= laptop
+STUDY ?=
 SEEDS ?= 0,1,2,3
 MLFLOW_PORT ?= 5000
+RUN ?=
+BUNDLE ?=
+POSES ?=
 
-.PHONY: setup test experiment sweep bench mlflow-ui clean help
+.PHONY: setup test experiment sweep study study-report bench mlflow-ui clean help
+.PHONY: export robotarium-analyze
 
 help:
 	@echo "make setup                      one virtual environment (.venv) with pinned dependencies"
@@ -21,6 +27,11 @@ help:
 	@echo "make experiment TASK=power57    run RADIUM (METHOD=r1|r0|gd_a|gd_r|l2c SEED=0 EXECUTOR=ray|local ARGS='rounds=5')"
 	@echo "make experiment TASK=power57 RESUME=<run_id>   continue an interrupted run from its last round"
 	@echo "make sweep TASK=power14 METHODS=r1,r0,gd_a,gd_r,l2c SEEDS=0,1,2,3   the method x seed grid on Ray"
+	@echo "make study PROFILE=laptop       the comparison study (conf/study.yaml: PROFILE=paper|laptop|smoke) + docs/results.md"
+	@echo "make study PROFILE=laptop STUDY=<id>   go on with an interrupted study (its missing tasks)"
+	@echo "make study-report STUDY=<id>    rebuild a study's figures and tables from MLflow"
+	@echo "make export RUN=<run_id>        the hardware bundle bundles/<task>/<run_id>/ of a finished run"
+	@echo "make robotarium-analyze BUNDLE=bundles/search3v5/<run_id> POSES=poses_repaired_scenario0.npy   measured vs predicted"
 	@echo "make bench                      benchmarks (power flow throughput, end-to-end run)"
 	@echo "make mlflow-ui                  the MLflow dashboard on http://127.0.0.1:$(MLFLOW_PORT)"
 
@@ -44,6 +55,21 @@ experiment: setup
 
 sweep: setup
 	$(PY) -m pipeline sweep $(TASK) --methods $(METHODS) --seeds $(SEEDS) $(ARGS)
+
+study: setup
+	$(PY) -m pipeline study --profile $(PROFILE) $(if $(TASKS),--tasks $(TASKS)) \
+		$(if $(STUDY),--continue $(STUDY)) $(ARGS)
+
+study-report: setup
+	$(PY) -m pipeline study-report $(STUDY) $(ARGS)
+
+export: setup
+	@test -n "$(RUN)" || { echo "usage: make export RUN=<run_id>"; exit 2; }
+	$(PY) -m pipeline export $(RUN) $(ARGS)
+
+robotarium-analyze: setup
+	@test -n "$(BUNDLE)" -a -n "$(POSES)" || { echo "usage: make robotarium-analyze BUNDLE=<bundle folder> POSES=<poses .npy>"; exit 2; }
+	$(PY) -m hardware_export.robotarium_analyze $(BUNDLE) $(POSES) $(ARGS)
 
 bench: setup
 	$(PY) benchmarks/bench_powerflow.py

@@ -8,6 +8,7 @@ length. Files are written atomically; readers reject anything that does not matc
 from __future__ import annotations
 
 import json
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Mapping, Sequence
 
@@ -19,10 +20,27 @@ from hardware_export.atomic import atomic_path
 
 SCHEMA_VERSION = "1"
 _KIND_KEY = b"radium.kind"
+_ARRAYS_KEY = b"radium.arrays"
 
 
 class BundleError(ValueError):
     """A bundle file that is missing, malformed or inconsistent with its own metadata."""
+
+
+@dataclass(frozen=True)
+class ArrayColumn:
+    """A per-row array of one fixed shape (a trajectory, per-agent outcomes), stored flat.
+
+    values: (rows, *shape); the column is fixed_size_list<float32>[prod(shape)] and the schema
+    metadata (radium.arrays) and the field metadata record the shape, unit and meaning."""
+
+    values: np.ndarray
+    unit: str = ""
+    description: str = ""
+
+    @property
+    def shape(self) -> tuple[int, ...]:
+        return tuple(int(d) for d in np.shape(self.values)[1:])
 
 
 def _blocks_json(blocks: Sequence[Any]) -> str:
@@ -46,7 +64,7 @@ def _metadata(kind: str, vector: str, blocks, provenance: Mapping[str, Any]) -> 
 
 
 def _table(vector: str, values: np.ndarray, blocks, extra: Mapping[str, pa.Array],
-           meta: dict[bytes, bytes]) -> pa.Table:
+           meta: dict[bytes, bytes], arrays: Mapping[str, ArrayColumn] | None = None) -> pa.Table:
     dim = sum(b.size for b in blocks)
     if values.ndim != 2 or values.shape[1] != dim:
         raise BundleError(f"{vector}: expected shape (rows, {dim}), got {values.shape}")
@@ -56,8 +74,29 @@ def _table(vector: str, values: np.ndarray, blocks, extra: Mapping[str, pa.Array
     columns[vector] = _vector_column(values, dim)
     for b in blocks:
         columns[f"{vector}.{b.name}"] = _vector_column(values[:, b.start:b.stop], b.size)
+    field_meta: dict[str, dict[bytes, bytes]] = {}
+    if arrays:
+        described = []
+        for name, col in arrays.items():
+            data = np.asarray(col.values)
+            if name in columns:
+                raise BundleError(f"array column {name!r} clashes with a column of the same name")
+            if data.ndim < 1 or data.shape[0] != values.shape[0]:
+                raise BundleError(f"{name}: expected {values.shape[0]} rows, got shape {data.shape}")
+            if not np.all(np.isfinite(data.astype(np.float64))):
+                raise BundleError(f"{name}: refusing to write non-finite values")
+            size = int(np.prod(col.shape, dtype=np.int64))
+            columns[name] = _vector_column(data.reshape(data.shape[0], size), size)
+            info = {"name": name, "shape": list(col.shape), "unit": col.unit,
+                    "description": col.description, "dtype": str(data.dtype)}
+            described.append(info)
+            field_meta[name] = {b"radium.shape": json.dumps(info["shape"]).encode(),
+                                b"radium.unit": col.unit.encode(),
+                                b"radium.dtype": info["dtype"].encode()}
+        meta = {**meta, _ARRAYS_KEY: json.dumps(described).encode()}
     table = pa.table(columns)
-    fields = [pa.field(f.name, f.type, nullable=False) for f in table.schema]
+    fields = [pa.field(f.name, f.type, nullable=False, metadata=field_meta.get(f.name))
+              for f in table.schema]
     return table.cast(pa.schema(fields, metadata=meta))
 
 
@@ -77,8 +116,10 @@ def write_policy(path: str | Path, theta: np.ndarray, blocks, provenance: Mappin
 
 def write_failure_set(path: str | Path, phis: np.ndarray, costs: np.ndarray,
                       logdensity: np.ndarray, failure_level: float, blocks,
-                      provenance: Mapping[str, Any]) -> Path:
-    """One row per failure: chain, phi (flat and per block), cost J, log-density, is_failure."""
+                      provenance: Mapping[str, Any],
+                      arrays: Mapping[str, ArrayColumn] | None = None) -> Path:
+    """One row per failure: chain, phi (flat and per block), cost J, log-density, is_failure,
+    and optional per-row `arrays` (e.g. simulated trajectories) with their shapes and units."""
     phis = np.asarray(phis, np.float32)
     n = phis.shape[0]
     costs = np.asarray(costs, np.float32).reshape(n)
@@ -88,7 +129,35 @@ def write_failure_set(path: str | Path, phis: np.ndarray, costs: np.ndarray,
              "is_failure": pa.array(costs > failure_level)}
     meta = _metadata("failure_set", "phi", blocks,
                      {"failure_level": float(failure_level), **provenance})
-    return _write(_table("phi", phis, blocks, extra, meta), path)
+    return _write(_table("phi", phis, blocks, extra, meta, arrays), path)
+
+
+def _read_arrays(path: Path, table: pa.Table, meta: dict[str, str]) -> dict[str, np.ndarray]:
+    """The radium.arrays columns, each checked against its recorded shape: name -> (rows, *shape)."""
+    try:
+        described = json.loads(meta.get("radium.arrays", "[]"))
+    except json.JSONDecodeError as err:
+        raise BundleError(f"{path}: radium.arrays metadata is not JSON ({err})") from None
+    out = {}
+    for info in described:
+        name, shape = info["name"], tuple(int(d) for d in info["shape"])
+        size = int(np.prod(shape, dtype=np.int64))
+        if name not in table.column_names:
+            raise BundleError(f"{path}: missing column {name} (listed in radium.arrays)")
+        column = table.column(name)
+        if column.null_count:
+            raise BundleError(f"{path}: column {name} has nulls")
+        if not pa.types.is_fixed_size_list(column.type) or column.type.list_size != size:
+            raise BundleError(f"{path}: column {name} must be fixed_size_list<float>[{size}] "
+                              f"for shape {list(shape)}, got {column.type}")
+        field_meta = table.schema.field(name).metadata or {}
+        if json.loads(field_meta.get(b"radium.shape", b"null")) != list(shape):
+            raise BundleError(f"{path}: column {name}: field shape "
+                              f"{field_meta.get(b'radium.shape', b'missing').decode()} disagrees "
+                              f"with radium.arrays shape {list(shape)}")
+        flat = np.asarray(column.combine_chunks().flatten(), np.float32)
+        out[name] = flat.reshape((table.num_rows, *shape))
+    return out
 
 
 def _read(path: str | Path, kind: str) -> tuple[pa.Table, dict[str, str], np.ndarray]:
@@ -129,12 +198,14 @@ def read_policy(path: str | Path) -> tuple[np.ndarray, dict[str, str]]:
     return values[0], meta
 
 
-def read_failure_set(path: str | Path) -> tuple[dict[str, np.ndarray], dict[str, str]]:
-    """({'phi': (n, dim), 'cost': (n,), 'logdensity': (n,), 'is_failure': (n,), 'chain': (n,)}, metadata)."""
+def read_failure_set(path: str | Path) -> tuple[dict[str, Any], dict[str, str]]:
+    """({'phi': (n, dim), 'cost': (n,), 'logdensity': (n,), 'is_failure': (n,), 'chain': (n,),
+    'arrays': {name: (n, *shape)}}, metadata); 'arrays' is empty for a file without any."""
     table, meta, values = _read(path, "failure_set")
-    out = {"phi": values}
+    out: dict[str, Any] = {"phi": values}
     for name in ("chain", "cost", "logdensity", "is_failure"):
         if name not in table.column_names:
             raise BundleError(f"{path}: missing column {name}")
         out[name] = table.column(name).to_numpy()
+    out["arrays"] = _read_arrays(Path(path), table, meta)
     return out, meta

@@ -41,7 +41,86 @@ def build_parser() -> argparse.ArgumentParser:
                        help="comma-separated methods (default: %(default)s)")
     sweep.add_argument("--seeds", default="0,1,2,3", help="comma-separated seeds (default: %(default)s)")
     sweep.add_argument("--address", help="a running Ray cluster (default: $RAY_ADDRESS, else local)")
+    study = sub.add_parser("study", help="the comparison study of conf/study.yaml: a sweep per "
+                                          "task, then figures and tables (docs/results.md)")
+    study.add_argument("--profile", default="paper",
+                       help="override profile in conf/study.yaml (paper, laptop, smoke)")
+    study.add_argument("--tasks", help="comma-separated tasks (default: the file's)")
+    study.add_argument("--methods", help="comma-separated methods (default: the file's)")
+    study.add_argument("--seeds", help="comma-separated seeds (default: the file's)")
+    study.add_argument("--address", help="a running Ray cluster (default: $RAY_ADDRESS, else local)")
+    study.add_argument("--out", help="report folder (default: docs/results)")
+    study.add_argument("--continue", dest="study_id", metavar="STUDY_ID",
+                       help="run only the tasks an earlier study lacks, into that study")
+    study.add_argument("--no-report", action="store_true", help="run the sweeps, skip the report")
+    report = sub.add_parser("study-report", help="rebuild a study's figures and tables from MLflow")
+    report.add_argument("study_id", help="a folder name under runs/study/, e.g. study-20261214-...")
+    report.add_argument("--out", help="report folder (default: docs/results)")
+    report.add_argument("--runtime-trials", type=int, default=100,
+                        help="rollouts timed per task for the runtime table (0: skip)")
+    export = sub.add_parser("export", help="write the hardware bundle bundles/<task>/<run_id>/ "
+                                            "of a finished run (hardware_export.bundle)")
+    export.add_argument("run_id", help="a folder name under runs/<task>/")
+    export.add_argument("--task", help="the run's task, if the run id exists for several")
+    export.add_argument("--runs", help="the runs folder (default: runs/ of the project)")
+    export.add_argument("--out", help="the bundles folder (default: bundles/ of the project)")
     return parser
+
+
+def _export(args) -> int:
+    from pathlib import Path
+
+    from hardware_export import BundleError, write_bundle
+    from pipeline.checkpoint import CheckpointError, find_run_dir
+    from pipeline.runtime import project_dir
+
+    try:
+        run_dir = find_run_dir(Path(args.runs) if args.runs else project_dir() / "runs",
+                               args.run_id, args.task)
+        bundle = write_bundle(run_dir, Path(args.out) if args.out else project_dir() / "bundles")
+    except (CheckpointError, BundleError) as err:
+        print(f"error: {str(err).removeprefix('resume: ')}", file=sys.stderr)
+        return 2
+    print(f"bundle {bundle}")
+    return 0
+
+
+def _study(args) -> int:
+    from pathlib import Path
+
+    from pipeline.study import load_study_plan, run_study, study_dir
+    from pipeline.sweep import parse_list
+
+    out = Path(args.out) if args.out else None
+    if args.command == "study-report":
+        from pipeline.study_report import write_report
+
+        folder = study_dir(args.study_id)
+        if not (folder / "study.json").exists():
+            print(f"error: no study {args.study_id!r}: {folder / 'study.json'} does not exist",
+                  file=sys.stderr)
+            return 2
+        write_report(folder, out_dir=out, runtime_trials=args.runtime_trials)
+        return 0
+    try:
+        plan = load_study_plan(
+            args.profile,
+            tasks=parse_list("--tasks", args.tasks) if args.tasks else None,
+            methods=parse_list("--methods", args.methods, METHOD_NAMES) if args.methods else None,
+            seeds=parse_list("--seeds", args.seeds, kind=int) if args.seeds else None)
+    except ConfigError as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    try:
+        run_study(plan, address=args.address, out_dir=out, study_id=args.study_id,
+                  report=not args.no_report)
+    except ConfigError as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("study interrupted; finished sweeps are in runs/study/ and MLflow", file=sys.stderr)
+        return 130
+    return 0
 
 
 def _sweep(args, overrides) -> int:
@@ -69,6 +148,14 @@ def main(argv: list[str] | None = None) -> int:
     # key=value overrides may come after options too (`experiment power57 --seed 3 rounds=5`),
     # which a plain nargs="*" positional does not accept: collect those leftovers here.
     args, extra = parser.parse_known_args(argv)
+    if args.command == "export":
+        if extra:
+            parser.error(f"unrecognized arguments: {' '.join(extra)}")
+        return _export(args)
+    if args.command in ("study", "study-report"):
+        if extra:
+            parser.error(f"unrecognized arguments: {' '.join(extra)}")
+        return _study(args)
     unknown = [e for e in extra if e.startswith("-") or "=" not in e]
     if unknown:
         parser.error(f"unrecognized arguments: {' '.join(unknown)}")
@@ -94,14 +181,15 @@ def main(argv: list[str] | None = None) -> int:
         from pipeline.coordinator import resume_experiment
 
         try:
-            resume_experiment(args.resume, overrides, task=args.task)
+            result = resume_experiment(args.resume, overrides, task=args.task)
         except (ConfigError, CheckpointError) as err:
             print(f"error: {err}", file=sys.stderr)
             return 2
         except Interrupted as err:
             print(f"interrupted: {err}", file=sys.stderr)
             return 130
-        return 0
+        export = result.summary["config"].get("output", {}).get("export_bundle", True)
+        return _export_finished_run(result.run_dir, result.summary) if export else 0
     try:
         config = load_config(args.task, overrides, path=args.config)
     except ConfigError as err:
@@ -115,13 +203,34 @@ def main(argv: list[str] | None = None) -> int:
     from pipeline.coordinator import run_experiment
 
     try:
-        run_experiment(config)
+        result = run_experiment(config)
     except Interrupted as err:
         print(f"interrupted: {err}", file=sys.stderr)
         return 130
     except KeyboardInterrupt:
         print("interrupted before the first round was checkpointed", file=sys.stderr)
         return 130
+    return _export_finished_run(result.run_dir, result.summary) if config.output.export_bundle else 0
+
+
+def _export_finished_run(run_dir, summary: dict) -> int:
+    """The end of `experiment`: the run's hardware bundle, also logged to its MLflow run."""
+    from hardware_export import BundleError, write_bundle
+    from pipeline.runtime import project_dir
+
+    try:
+        bundle = write_bundle(run_dir, project_dir() / "bundles")
+    except BundleError as err:
+        print(f"error: the run finished ({run_dir}) but its bundle could not be written: {err}; "
+              f"retry with `make export RUN={summary['run_id']}`", file=sys.stderr)
+        return 1
+    mlflow_info = summary.get("mlflow") or {}
+    if mlflow_info.get("run_id"):
+        from mlflow.tracking import MlflowClient
+
+        MlflowClient(tracking_uri=mlflow_info["tracking_uri"]).log_artifacts(
+            mlflow_info["run_id"], str(bundle), artifact_path="bundle")
+    print(f"bundle {bundle}")
     return 0
 
 

@@ -85,6 +85,9 @@ class TrackingConfig:
 class OutputConfig:
     runs_dir: str = "runs"  # relative paths are taken from the project dir
     progress: bool = True  # a per-round progress display on the terminal
+    # `python -m pipeline experiment` ends by writing the hardware bundle (bundles/<task>/<run_id>/)
+    # and logging it to the MLflow run under bundle/; sweeps and library calls never do
+    export_bundle: bool = True
 
     def validate(self, prefix: str) -> None:
         if not self.runs_dir:

@@ -143,7 +143,7 @@ def run_dir_for(config: ExperimentConfig, run_id: str) -> Path:
 
 
 # Fields a resumed run may change: where and how it runs, never what it computes.
-RESUME_OVERRIDABLE = ("executor", "ray.", "output.progress", "tracking.uri")
+RESUME_OVERRIDABLE = ("executor", "ray.", "output.progress", "output.export_bundle", "tracking.uri")
 
 
 def resume_experiment(run_id: str, overrides: tuple[str, ...] | list[str] = (), task: str | None = None,

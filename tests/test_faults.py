@@ -33,7 +33,7 @@ ROOT = Path(__file__).resolve().parent.parent
 PLUGIN = ROOT / "tests" / "plugins" / "fault_tasks.py"
 ROUNDS = 6
 FAULT = [f"rounds={ROUNDS}", "steps_per_round=3", "quench_rounds=2", "chains=4", "ray.chains_per_actor=4",
-         "evaluation.test_set_size=64", "output.progress=false"]
+         "evaluation.test_set_size=64", "output.progress=false", "output.export_bundle=false"]
 
 
 @pytest.fixture(scope="module")

@@ -1,0 +1,360 @@
+"""Hardware bundles: bundles/<task>/<run_id>/ holds what a person carries to the lab, verified.
+
+Every bundle has manifest.json (schema version, provenance, test metrics, and every file with its
+SHA-256, size and meaning), policy.parquet (the run's repaired policy, byte for byte),
+failures.parquet (one row per predicted failure scenario: phi, cost, log-density, and the
+simulated outcome of the repaired and the nominal policy as fixed-size list columns with shapes
+and units in the schema metadata) and README.md. A task with a hardware target (see TARGETS)
+adds the target's own files (the Robotarium's main.py and .npy files for search3v5; a car
+target for highway_car plugs in the same way).
+
+The bundle is built in a hidden temporary folder next to its destination, checked with
+`load_bundle`, and renamed into place: a reader never sees half a bundle. `load_bundle` checks
+the schema version, every checksum and every column and array shape, and raises BundleError
+naming the file; nothing is loaded with pickle.
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+import hashlib
+import importlib
+import json
+import os
+import shutil
+import tempfile
+from dataclasses import dataclass, field
+from pathlib import Path, PurePosixPath
+from typing import Any, Mapping, Protocol
+
+import numpy as np
+
+from hardware_export.atomic import write_json
+from hardware_export.parquet import (ArrayColumn, BundleError, read_failure_set, read_policy,
+                                     write_failure_set)
+
+BUNDLE_SCHEMA_VERSION = "1"
+MANIFEST = "manifest.json"
+REQUIRED_FILES = ("policy.parquet", "failures.parquet", "README.md")
+# task name -> "module:attribute" of its hardware target (imported only when a bundle needs it).
+# The car bundle adds "highway_car": "hardware_export.car:CarTarget" once that task exists.
+TARGETS: dict[str, str] = {"search3v5": "hardware_export.robotarium:RobotariumTarget"}
+POLICIES = ("repaired", "nominal")  # the simulated outcome of each, per failure scenario
+
+
+@dataclass
+class BundleContext:
+    """What a target needs to write its files: the run, its task, and the simulated scenarios."""
+
+    run_dir: Path
+    summary: dict[str, Any]
+    task: Any                              # envs.task.Task
+    thetas: dict[str, np.ndarray]          # "repaired" / "nominal" -> (theta_dim,)
+    failures: dict[str, Any]               # read_failure_set of the run (phi, cost, ...)
+    simulations: dict[str, dict[str, np.ndarray]]  # policy -> simulate output, (scenarios, ...)
+
+    @property
+    def scenarios(self) -> int:
+        return int(self.failures["phi"].shape[0])
+
+
+@dataclass
+class BundleFile:
+    """One file of a bundle written by a target: its path relative to the bundle, and meaning."""
+
+    path: str
+    meaning: str
+
+
+class Target(Protocol):
+    """A hardware target: extra files and a README section for the tasks it serves."""
+
+    name: str
+    units: Mapping[str, tuple[str, str]]   # simulate output name -> (unit, one-line meaning)
+    # Optional attribute `failure_outputs: tuple[str, ...]`: the simulate outputs that go into
+    # failures.parquet (default: all; a vision task would leave out its rendered images).
+
+    def write_files(self, ctx: BundleContext, folder: Path) -> list[BundleFile]: ...
+
+    def readme(self, ctx: BundleContext) -> str: ...
+
+
+@dataclass
+class Bundle:
+    """A loaded, checked bundle."""
+
+    path: Path
+    manifest: dict[str, Any]
+    theta: np.ndarray
+    policy_metadata: dict[str, str]
+    failures: dict[str, Any]
+    failures_metadata: dict[str, str]
+    files: dict[str, Path] = field(default_factory=dict)   # manifest path -> absolute path
+
+    def array(self, name: str) -> np.ndarray:
+        """A .npy file of the bundle, loaded without pickle (checked by load_bundle)."""
+        return np.load(self.files[name], allow_pickle=False)
+
+    def json(self, name: str) -> Any:
+        return json.loads(self.files[name].read_text())
+
+
+def target_for(task_name: str) -> Target | None:
+    spec = TARGETS.get(task_name)
+    if spec is None:
+        return None
+    module, attr = spec.split(":")
+    return getattr(importlib.import_module(module), attr)()
+
+
+def sha256(path: Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for chunk in iter(lambda: f.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()
+
+
+def nominal_theta(task, config: Mapping[str, Any]) -> np.ndarray:
+    """The run's initial policy: chain 0 of task.init_theta under the run's seed (as the coordinator)."""
+    from radium_core.keys import init_keys
+
+    thetas = task.init_theta(init_keys(int(config["seed"])).init_theta, int(config["chains"]))
+    return np.asarray(thetas, np.float32)[0]
+
+
+def simulate_scenarios(task, thetas: Mapping[str, np.ndarray],
+                       phis: np.ndarray) -> dict[str, dict[str, np.ndarray]]:
+    """task.simulate(theta, phi) for every policy and every row of phis (one compilation):
+    policy -> {output: (rows, ...)}."""
+    import jax
+
+    names = list(thetas)
+    stacked = np.stack([np.asarray(thetas[n], np.float32) for n in names])
+    batched = jax.vmap(jax.vmap(task.simulate, in_axes=(None, 0)), in_axes=(0, None))
+    out = jax.jit(batched)(stacked, np.asarray(phis, np.float32))
+    return {n: {k: np.asarray(v[i]) for k, v in out.items()} for i, n in enumerate(names)}
+
+
+def _failure_arrays(ctx: BundleContext, target: Target | None) -> dict[str, ArrayColumn]:
+    units = dict(getattr(target, "units", {}) or {})
+    keep = getattr(target, "failure_outputs", None)
+    arrays = {}
+    for policy, outputs in ctx.simulations.items():
+        for key, values in outputs.items():
+            if keep is not None and key not in keep:
+                continue
+            unit, meaning = units.get(key, ("", key))
+            arrays[f"{policy}.{key}"] = ArrayColumn(
+                values, unit, f"{meaning}, simulated with the {policy} policy")
+    return arrays
+
+
+def _readme(ctx: BundleContext, manifest: dict[str, Any], target: Target | None) -> str:
+    s = ctx.summary
+    rows = "\n".join(f"| `{f['path']}` | {f['meaning']} |" for f in manifest["files"])
+    metrics = []
+    for part in ("initial", "repaired"):
+        m = s.get(part) or {}
+        if m:
+            ci = m.get("failure_rate_ci", [float("nan")] * 2)
+            metrics.append(f"| {part} | {100 * m['failure_rate']:.1f}% "
+                           f"[{100 * ci[0]:.1f}%, {100 * ci[1]:.1f}%] | {m['mean_cost']:.4f} | "
+                           f"{m.get('p99_cost', float('nan')):.4f} |")
+    metrics_text = "\n".join(metrics)
+    section = target.readme(ctx) if target is not None else ""
+    return f"""# RADIUM bundle: {s['task']} run {s['run_id']}
+
+Made by `python -m pipeline export {s['run_id']}` from `runs/{s['task']}/{s['run_id']}/`
+(method {s['method']}, seed {s['seed']}, project commit {manifest['git']}).
+{ctx.task.description}
+
+## Test metrics (simulation, {s['config']['evaluation']['test_set_size']} test scenarios)
+
+| policy | failure rate [95% CI] | mean cost | 99th pct cost |
+| --- | --- | --- | --- |
+{metrics_text}
+
+Failure: cost J > {ctx.task.failure_level}. failures.parquet holds the {ctx.scenarios} predicted
+failure scenarios of the run (column `is_failure` marks those above J* against the repaired policy).
+
+## Files
+
+`manifest.json` lists every file below with its SHA-256 and size.
+
+| file | meaning |
+| --- | --- |
+{rows}
+
+## Checking and reading the bundle
+
+In this project: `hardware_export.load_bundle("path/to/bundle")` checks the schema version,
+every checksum and every column shape, and raises BundleError naming a bad file. Without it:
+`sha256sum` against manifest.json, and `pyarrow.parquet.read_table("failures.parquet")`; the
+array columns are flat fixed-size lists, reshaped with the `shape` in the schema metadata
+`radium.arrays` (row-major; units there too).
+{section}"""
+
+
+def write_bundle(run_dir: str | Path, out_dir: str | Path = "bundles", *,
+                 created: str | None = None) -> Path:
+    """Write bundles/<task>/<run_id>/ for the finished run in `run_dir`; returns the bundle path.
+
+    An existing bundle of the same run is replaced (by rename, never half-written)."""
+    from envs import make_task
+    from pipeline.checkpoint import config_hash
+    from pipeline.outputs import git_revision, versions
+
+    run_dir = Path(run_dir)
+    summary_path = run_dir / "summary.json"
+    if not summary_path.is_file():
+        raise BundleError(f"{summary_path}: no such file (not a finished run folder)")
+    summary = json.loads(summary_path.read_text())
+    theta, policy_meta = read_policy(run_dir / "policy.parquet")
+    failures, failures_meta = read_failure_set(run_dir / "failures.parquet")
+    task = make_task(summary["task"])
+    target = target_for(task.name)
+    thetas = {"repaired": theta, "nominal": nominal_theta(task, summary["config"])}
+    simulations = simulate_scenarios(task, thetas, failures["phi"])
+    ctx = BundleContext(run_dir, summary, task, thetas, failures, simulations)
+
+    final = Path(out_dir) / task.name / summary["run_id"]
+    final.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{final.name}.", suffix=".partial", dir=final.parent))
+    try:
+        shutil.copyfile(run_dir / "policy.parquet", tmp / "policy.parquet")
+        provenance = {k[len("radium."):]: v for k, v in failures_meta.items()
+                      if k in ("radium.task", "radium.run_id", "radium.method", "radium.seed",
+                               "radium.git")}
+        write_failure_set(tmp / "failures.parquet", failures["phi"], failures["cost"],
+                          failures["logdensity"], task.failure_level, task.phi_blocks,
+                          provenance, arrays=_failure_arrays(ctx, target))
+        files = [BundleFile("policy.parquet", "the repaired policy theta (one row; flat and one "
+                            "column per named block), copied from the run"),
+                 BundleFile("failures.parquet", "one row per predicted failure scenario: phi, cost "
+                            "against the repaired policy, log-density, and the simulated outcome of "
+                            "the repaired and nominal policies")]
+        if target is not None:
+            files += target.write_files(ctx, tmp)
+        files.append(BundleFile("README.md", "what this bundle is and how to use it at the lab"))
+        manifest = {
+            "bundle_schema_version": BUNDLE_SCHEMA_VERSION,
+            "kind": "radium.bundle",
+            "task": task.name, "target": getattr(target, "name", None),
+            "run_id": summary["run_id"], "method": summary["method"], "seed": summary["seed"],
+            "config": summary["config"], "config_hash": config_hash(summary["config"]),
+            "git": git_revision() or "unknown", "run_git": summary.get("git"),
+            "created_utc": created or _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
+            "failure_level": task.failure_level, "scenarios": ctx.scenarios,
+            "test_metrics": {"initial": summary.get("initial"), "repaired": summary.get("repaired")},
+            "mlflow": summary.get("mlflow"), "versions": versions(),
+            "files": [{"path": f.path, "meaning": f.meaning} for f in files],
+        }
+        (tmp / "README.md").write_text(_readme(ctx, manifest, target))
+        manifest["files"] = [_file_entry(tmp, f) for f in files]
+        write_json(tmp / MANIFEST, manifest)
+        load_bundle(tmp)  # verified before it leaves
+        for f in tmp.iterdir():
+            f.chmod(0o644)  # temporary files are private; a bundle is for others to read
+        tmp.chmod(0o755)
+        _replace_dir(tmp, final)
+    finally:
+        if tmp.exists():
+            shutil.rmtree(tmp)
+    return final
+
+
+def _file_entry(folder: Path, f: BundleFile) -> dict[str, Any]:
+    path = folder / f.path
+    entry = {"path": f.path, "sha256": sha256(path), "bytes": path.stat().st_size,
+             "meaning": f.meaning}
+    if f.path.endswith(".npy"):
+        a = np.load(path, allow_pickle=False, mmap_mode="r")
+        entry.update(shape=list(a.shape), dtype=str(a.dtype))
+    return entry
+
+
+def _replace_dir(tmp: Path, final: Path) -> None:
+    """Move the finished folder into place; an older bundle of the same run is renamed away first."""
+    old = None
+    if final.exists():
+        old = Path(tempfile.mkdtemp(prefix=f".{final.name}.", suffix=".old", dir=final.parent))
+        os.replace(final, old / final.name)
+    os.replace(tmp, final)
+    if old is not None:
+        shutil.rmtree(old)
+
+
+def _checked_files(root: Path, manifest: dict[str, Any]) -> dict[str, Path]:
+    entries = manifest.get("files")
+    if not isinstance(entries, list):
+        raise BundleError(f"{root / MANIFEST}: 'files' must be a list of file entries")
+    out = {}
+    for entry in entries:
+        name = entry.get("path", "")
+        rel = PurePosixPath(name)
+        if not name or rel.is_absolute() or ".." in rel.parts:
+            raise BundleError(f"{root / MANIFEST}: bad file path {name!r}")
+        path = root / rel
+        if not path.is_file():
+            raise BundleError(f"{path}: missing (listed in {MANIFEST})")
+        size = path.stat().st_size
+        if size != entry.get("bytes"):
+            raise BundleError(f"{path}: {size} bytes, {MANIFEST} says {entry.get('bytes')} "
+                              "(changed or truncated)")
+        if sha256(path) != entry.get("sha256"):
+            raise BundleError(f"{path}: SHA-256 does not match {MANIFEST} (the file was changed)")
+        out[name] = path
+    for name in REQUIRED_FILES:
+        if name not in out:
+            raise BundleError(f"{root / name}: not listed in {MANIFEST}; a bundle must have it")
+    return out
+
+
+def _check_npy(path: Path, entry: Mapping[str, Any]) -> None:
+    try:
+        a = np.load(path, allow_pickle=False, mmap_mode="r")
+    except (ValueError, OSError) as err:
+        raise BundleError(f"{path}: not a plain .npy array ({err})") from None
+    if "shape" in entry and list(a.shape) != list(entry["shape"]):
+        raise BundleError(f"{path}: shape {list(a.shape)}, {MANIFEST} says {entry['shape']}")
+    if "dtype" in entry and str(a.dtype) != entry["dtype"]:
+        raise BundleError(f"{path}: dtype {a.dtype}, {MANIFEST} says {entry['dtype']}")
+
+
+def load_bundle(path: str | Path) -> Bundle:
+    """Read a bundle folder and check it; BundleError names the first bad file.
+
+    Every file the manifest lists must be there with its size and SHA-256; Parquet files are
+    checked against their schema metadata and .npy files (loaded without pickle) against the
+    shape and dtype in the manifest. Files the manifest does not list (poses brought back from
+    a run, say) are ignored."""
+    root = Path(path)
+    manifest_path = root / MANIFEST
+    if not manifest_path.is_file():
+        raise BundleError(f"{manifest_path}: missing (not a bundle folder)")
+    try:
+        manifest = json.loads(manifest_path.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError) as err:
+        raise BundleError(f"{manifest_path}: not JSON ({err})") from None
+    version = manifest.get("bundle_schema_version") if isinstance(manifest, dict) else None
+    if version != BUNDLE_SCHEMA_VERSION:
+        raise BundleError(f"{manifest_path}: bundle_schema_version {version!r} is unknown; this "
+                          f"reader understands {BUNDLE_SCHEMA_VERSION!r}")
+    files = _checked_files(root, manifest)
+    theta, policy_meta = read_policy(files["policy.parquet"])
+    failures, failures_meta = read_failure_set(files["failures.parquet"])
+    if failures["phi"].shape[0] != manifest.get("scenarios"):
+        raise BundleError(f"{files['failures.parquet']}: {failures['phi'].shape[0]} rows, "
+                          f"{MANIFEST} says {manifest.get('scenarios')} scenarios")
+    for entry in manifest["files"]:
+        p = files[entry["path"]]
+        if p.suffix == ".npy":
+            _check_npy(p, entry)
+        elif p.suffix == ".json":
+            try:
+                json.loads(p.read_text())
+            except (json.JSONDecodeError, UnicodeDecodeError) as err:
+                raise BundleError(f"{p}: not JSON ({err})") from None
+    return Bundle(root, manifest, theta, policy_meta, failures, failures_meta, files)
+

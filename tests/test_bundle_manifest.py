@@ -1,0 +1,164 @@
+"""Hardware bundles: write_bundle / load_bundle round trip, the manifest, and every rejection."""
+
+import json
+import shutil
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
+import pytest
+from bundle_helpers import tiny_search_bundle
+
+from hardware_export import BundleError, load_bundle, read_failure_set, read_policy, write_bundle
+from hardware_export import bundle as bundle_module
+from hardware_export.bundle import BUNDLE_SCHEMA_VERSION, MANIFEST, sha256
+from pipeline.checkpoint import config_hash
+from pipeline.cli import main
+
+
+@pytest.fixture(scope="module")
+def made():
+    return tiny_search_bundle()
+
+
+@pytest.fixture
+def copy(made, tmp_path):
+    """A private copy of the bundle to corrupt."""
+    return shutil.copytree(made[1], tmp_path / made[1].name)
+
+
+def _rewrite_manifest(folder, edit):
+    manifest = json.loads((folder / MANIFEST).read_text())
+    edit(manifest)
+    (folder / MANIFEST).write_text(json.dumps(manifest))
+
+
+def _refresh_checksum(folder, name):
+    """Make the manifest agree with a file changed on purpose, so a deeper check must catch it."""
+    def edit(manifest):
+        for f in manifest["files"]:
+            if f["path"] == name:
+                f["sha256"], f["bytes"] = sha256(folder / name), (folder / name).stat().st_size
+    _rewrite_manifest(folder, edit)
+
+
+def test_round_trip_and_manifest(made):
+    run_dir, folder, printed = made
+    assert f"bundle {folder}" in printed
+    b = load_bundle(folder)
+    theta, _ = read_policy(run_dir / "policy.parquet")
+    failures, _ = read_failure_set(run_dir / "failures.parquet")
+    np.testing.assert_array_equal(b.theta, theta)
+    np.testing.assert_array_equal(b.failures["phi"], failures["phi"])
+    np.testing.assert_array_equal(b.failures["cost"], failures["cost"])
+    assert (folder / "policy.parquet").read_bytes() == (run_dir / "policy.parquet").read_bytes()
+
+    m = b.manifest
+    summary = json.loads((run_dir / "summary.json").read_text())
+    assert m["bundle_schema_version"] == BUNDLE_SCHEMA_VERSION
+    assert (m["task"], m["method"], m["seed"], m["run_id"]) == ("search3v5", "r1", 0, run_dir.name)
+    assert m["config"] == summary["config"] and m["config_hash"] == config_hash(summary["config"])
+    assert m["test_metrics"] == {"initial": summary["initial"], "repaired": summary["repaired"]}
+    assert m["git"] and m["created_utc"].endswith("+00:00") and m["target"] == "robotarium"
+    listed = {f["path"] for f in m["files"]}
+    on_disk = {p.name for p in folder.iterdir()} - {MANIFEST}
+    assert listed == on_disk >= {"policy.parquet", "failures.parquet", "README.md", "main.py"}
+    for f in m["files"]:
+        assert f["sha256"] == sha256(folder / f["path"]) and f["bytes"] > 0 and f["meaning"]
+    assert not [p for p in folder.parent.iterdir() if p.name.startswith(".")]  # no partial folder
+    assert run_dir.name in (folder / "README.md").read_text()
+
+    # the simulated outcome per scenario, with shapes and units in the schema metadata
+    arrays, n = b.failures["arrays"], m["scenarios"]
+    assert arrays["repaired.seeker_positions"].shape == (n, 101, 3, 2)
+    assert arrays["nominal.hider_positions"].shape == (n, 101, 5, 2)
+    assert arrays["repaired.cost"].shape == (n,)
+    np.testing.assert_allclose(arrays["repaired.cost"], b.failures["cost"], atol=1e-5)
+    described = {a["name"]: a for a in json.loads(b.failures_metadata["radium.arrays"])}
+    assert described["repaired.seeker_positions"]["shape"] == [101, 3, 2]
+    assert described["repaired.seeker_positions"]["unit"] == "m"
+    field = pq.read_schema(folder / "failures.parquet").field("repaired.hider_positions")
+    assert field.type == pa.list_(pa.float32(), 101 * 5 * 2) and not field.nullable
+
+
+def test_missing_file(copy):
+    (copy / "hiders.npy").unlink()
+    with pytest.raises(BundleError, match=r"hiders\.npy: missing"):
+        load_bundle(copy)
+    (copy / MANIFEST).unlink()
+    with pytest.raises(BundleError, match=r"manifest\.json: missing"):
+        load_bundle(copy)
+
+
+@pytest.mark.parametrize("name", ["failures.parquet", "README.md", "seekers_repaired.npy"])
+def test_flipped_byte(copy, name):
+    data = bytearray((copy / name).read_bytes())
+    data[len(data) // 2] ^= 0x01
+    (copy / name).write_bytes(bytes(data))
+    with pytest.raises(BundleError, match=rf"{name}: SHA-256 does not match"):
+        load_bundle(copy)
+
+
+def test_unknown_schema_version(copy):
+    _rewrite_manifest(copy, lambda m: m.update(bundle_schema_version="99"))
+    with pytest.raises(BundleError, match=r"manifest\.json: bundle_schema_version '99' is unknown"):
+        load_bundle(copy)
+
+
+def test_wrong_column_shape(copy):
+    path = copy / "failures.parquet"
+    table = pq.read_table(path)
+    name = "repaired.seeker_positions"
+    i = table.schema.get_field_index(name)
+    short = pa.FixedSizeListArray.from_arrays(
+        pa.array(np.zeros(table.num_rows * 600, np.float32)), 600)
+    field = table.schema.field(i).with_type(short.type)
+    pq.write_table(table.set_column(i, field, short), path)
+    _refresh_checksum(copy, "failures.parquet")
+    with pytest.raises(BundleError, match=rf"failures\.parquet: column {name} must be "
+                                          r"fixed_size_list<float>\[606\]"):
+        load_bundle(copy)
+
+
+def test_wrong_npy_shape_and_no_pickle(copy):
+    np.save(copy / "hiders.npy", np.zeros((2, 3)))
+    _refresh_checksum(copy, "hiders.npy")
+    with pytest.raises(BundleError, match=r"hiders\.npy: shape \[2, 3\]"):
+        load_bundle(copy)
+    np.save(copy / "hiders.npy", np.array([{"a": 1}], dtype=object), allow_pickle=True)
+    _refresh_checksum(copy, "hiders.npy")
+    with pytest.raises(BundleError, match=r"hiders\.npy: not a plain \.npy array"):
+        load_bundle(copy)
+
+
+def test_failed_export_leaves_the_old_bundle(made, tmp_path, monkeypatch):
+    run_dir, folder, _ = made
+    out = tmp_path / "bundles"
+    target = out / "search3v5" / run_dir.name
+    shutil.copytree(folder, target)
+    before = (target / MANIFEST).read_bytes()
+    arrays = load_bundle(folder).failures["arrays"]
+    cached = {p: {k.split(".", 1)[1]: v for k, v in arrays.items() if k.startswith(p + ".")}
+              for p in ("repaired", "nominal")}
+    monkeypatch.setattr(bundle_module, "simulate_scenarios", lambda *a: cached)
+
+    def broken(*_):
+        raise RuntimeError("disk full")
+    monkeypatch.setattr(bundle_module, "write_json", broken)
+    with pytest.raises(RuntimeError, match="disk full"):
+        write_bundle(run_dir, out)
+    assert (target / MANIFEST).read_bytes() == before
+    assert sorted(p.name for p in target.parent.iterdir()) == [run_dir.name]  # nothing partial
+    monkeypatch.undo()
+    monkeypatch.setattr(bundle_module, "simulate_scenarios", lambda *a: cached)
+    assert write_bundle(run_dir, out, created="2026-01-01T00:00:00+00:00") == target
+    assert load_bundle(target).manifest["created_utc"] == "2026-01-01T00:00:00+00:00"
+    assert sorted(p.name for p in target.parent.iterdir()) == [run_dir.name]
+
+
+def test_export_cli_errors(tmp_path, capsys):
+    assert main(["export", "no-such-run", "--runs", str(tmp_path)]) == 2
+    assert "no run 'no-such-run'" in capsys.readouterr().err
+    (tmp_path / "power14" / "half").mkdir(parents=True)
+    assert main(["export", "half", "--runs", str(tmp_path), "--out", str(tmp_path / "b")]) == 2
+    assert "summary.json: no such file" in capsys.readouterr().err
