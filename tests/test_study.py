@@ -83,7 +83,7 @@ def test_smoke_study_end_to_end(ray_cluster, isolated_project):
     folder = run_study(plan, report=False)
     record = json.loads((folder / "study.json").read_text())
     assert list(record["sweeps"]) == ["power14"] and record["wall_time_seconds"] > 0
-    write_report(folder, out_dir=out, runtime_trials=3, runtime_tasks=("power14",))
+    write_report(folder, out_dir=out, runtime_trials=0)  # rollout timing: its own test below
     for name in ("comparison.png", "convergence.png"):
         assert (out / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     cells = pd.read_csv(out / "cells.csv")
@@ -95,8 +95,6 @@ def test_smoke_study_end_to_end(ray_cluster, isolated_project):
     results = pd.read_csv(out / "results.csv")
     assert results.loc[0, "seeds"] == 2
     assert 0.0 <= results.loc[0, "p99_cost_normalised_mean"] <= 1.0
-    runtime = pd.read_csv(out / "runtime.csv")
-    assert runtime.loc[0, "task"] == "power14" and runtime.loc[0, "with_ad_mean_s"] > 0
     page = (out.parent / "results.md").read_text()
     assert "![comparison](results/comparison.png)" in page and "| power14 | R1 |" in page
 
@@ -109,3 +107,29 @@ def test_smoke_study_end_to_end(ray_cluster, isolated_project):
     with pytest.raises(ConfigError, match="continue it with the same"):
         run_study(load_study_plan("smoke", tasks=["power14"], methods=["r0"], seeds=[0, 1]),
                   report=False, study_id=record["study_id"])
+
+
+def test_rollout_timing_of_a_toy_task():
+    import jax.numpy as jnp
+
+    from envs.task import Task, blocks_from_sizes
+    from pipeline.rollout_timing import time_rollouts
+
+    calls = []
+
+    def cost(theta, phi):
+        calls.append(1)  # traced once per compiled function, not per call
+        return jnp.sum((theta - phi) ** 2)
+
+    toy = Task(name="toy", theta_dim=3, phi_dim=3, failure_level=1.0,
+               theta_blocks=blocks_from_sizes([("t", 3, "", "")]),
+               phi_blocks=blocks_from_sizes([("p", 3, "", "")]),
+               init_theta=lambda key, n: jnp.zeros((n, 3)),
+               sample_phi=lambda key, n: jnp.ones((n, 3)),
+               theta_logprior=lambda t: 0.0, phi_logprior=lambda p: 0.0, cost=cost,
+               simulate=lambda t, p: {})
+    out = time_rollouts(toy, trials=20)
+    assert out["trials"] == 20 and len(calls) <= 6  # traced at compile time, not per rollout
+    for name in ("forward", "with_ad"):
+        mean, std, median = out[name]
+        assert 0 < median < 1.0 and mean > 0 and std >= 0
