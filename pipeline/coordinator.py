@@ -11,7 +11,7 @@ import contextlib
 import functools
 import secrets
 import time
-from concurrent.futures import ThreadPoolExecutor
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -114,6 +114,14 @@ class PolicyEvaluator:
 
     def _fn(self, name: str):
         return self._compiled[name].result()
+
+    @functools.cached_property
+    def blocks_xla_pool(self) -> bool:
+        """True if the task's compiled cost calls LAPACK (eigh, svd, ...). On jaxlib 0.10 such a
+        custom call waits inside XLA:CPU's intra-op pool for its own sub-tasks, so two running
+        at once in one process can take every pool thread and deadlock (2 cores: measured with
+        a batched eigvalsh). Such tasks get no evaluation next to the in-process kernels."""
+        return "lapack_" in self._fn("costs").as_text()
 
     def costs(self, theta: np.ndarray, phis: np.ndarray, test_phis: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(costs of the failures (n,), costs of the test set (m,)) for policy `theta`."""
@@ -318,6 +326,8 @@ def run_experiment(config: ExperimentConfig, run_id: str | None = None, console=
             # rounds i+1 runs; round i is checkpointed and logged once its evaluation is done.
             thetas, phis = state.thetas, state.phis
             theta_logdensity, phi_logdensity = state.theta_logdensity, state.phi_logdensity
+            # in-process kernels + a task whose cost calls LAPACK: no overlap (see blocks_xla_pool)
+            serial_evaluation = config.executor == "local" and evaluator.blocks_xla_pool
             loop_start = last_finish = time.perf_counter()
             pending = submit_repair(first_round) if method.repair and first_round <= config.rounds else None
             unfinished = None  # (round, snapshot, metrics, evaluation future) awaiting finish
@@ -339,17 +349,23 @@ def run_experiment(config: ExperimentConfig, run_id: str | None = None, console=
                     _check_finite(task.name, "failure log-density", res.logdensity, i)
                     phis, phi_logdensity = res.positions, res.logdensity
                     m.update(_population_metrics("predict", res))
+                best = int(np.argmax(theta_logdensity)) if method.repair else 0
+                evaluation = None
+                if serial_evaluation:  # finished before the next kernel is in flight
+                    evaluation = Future()
+                    evaluation.set_result(evaluate(i, thetas, phis, best))
                 if method.repair and i < config.rounds:
                     tau_next, noise_next, _ = schedule_of(i + 1)
                     pending = executor.submit("repair", i + 1, tau_next, noise_next, phis)
-                best = int(np.argmax(theta_logdensity)) if method.repair else 0
                 snapshot = (thetas, phis, theta_logdensity, phi_logdensity, best)
-                unfinished = (i, snapshot, m, evaluations.submit(evaluate, i, thetas, phis, best))
+                unfinished = (i, snapshot, m,
+                              evaluation or evaluations.submit(evaluate, i, thetas, phis, best))
             if unfinished is not None:
                 finish(*unfinished)
 
         timing = {"setup_seconds": loop_start - wall_start,
                   "round_loop_seconds": time.perf_counter() - loop_start,
+                  "evaluation_overlaps_kernels": not serial_evaluation,
                   "executor_startup": {k: v for k, v in startup.items() if isinstance(v, (int, float))}}
         best = state.best_chain
         final_theta = state.thetas[best]
