@@ -8,15 +8,15 @@ profiles:
   # conf/<task>.yaml as it is: the paper's hyperparameters (search: the research run script's
   # 100 rounds). Measured cost on a 2-core laptop: docs/results.md ("What the full study costs").
   paper: {}
-  # Fits a 2-core laptop in about an hour: power as is; search with the paper table's 50
+  # Fits a 2-core laptop in a couple of hours: power as is; search with the paper table's 50
   # rounds (the run script's 100 are the paper profile) and fewer steps per round; formation
   # with fewer rounds and steps; quench rounds scaled with the rounds; where a round is
   # expensive, the test set is evaluated every 5th round (and always on the last).
   laptop:
     search6v10: [rounds=50, steps_per_round=25, quench_rounds=20]
     search12v20: [rounds=50, steps_per_round=10, quench_rounds=20, evaluation.test_every=5]
-    formation5: [rounds=25, steps_per_round=10, quench_rounds=10, evaluation.test_every=5]
-    formation10: [rounds=10, steps_per_round=10, quench_rounds=4, evaluation.test_every=5]
+    formation5: [rounds=20, steps_per_round=10, quench_rounds=8, evaluation.test_every=5]
+    formation10: [rounds=6, steps_per_round=5, quench_rounds=2, evaluation.test_every=3]
   # A minute-scale smoke run of the whole pipeline (tests use it with one task).
   smoke:
     power14: [rounds=3, steps_per_round=3, quench_rounds=1, chains=4, evaluation.test_set_size=64]

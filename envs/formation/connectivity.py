@@ -13,6 +13,9 @@ import jax.numpy as jnp
 import numpy as np
 
 
+JACOBI_MAX_NODES = 6  # Jacobi below/at this size (faster than LAPACK there), eigvalsh above
+
+
 def pair_index(n: int) -> tuple[np.ndarray, np.ndarray]:
     """(i, j) with i < j, row-major: the order of the link-strength parameters."""
     return np.triu_indices(n, k=1)
@@ -143,10 +146,15 @@ def fiedler_value(weights):
     lambda_2 = lambda_min(Q^T L Q) for an orthonormal basis Q of 1-perp (L 1 = 0), found by
     Jacobi rotations in plain jnp: no LAPACK custom call, whose thread-pool blocking deadlocks two
     concurrent batched eighs in one process. Gradient d lambda_2 = v_2^T dL v_2 (custom_jvp).
-    Float32 round-off accurate; a disconnected graph gives lambda_2 ~ 0, ties are no problem."""
+    Float32 round-off accurate; a disconnected graph gives lambda_2 ~ 0, ties are no problem.
+    Above JACOBI_MAX_NODES nodes LAPACK's eigvalsh is faster (formation10: Jacobi measured 9x
+    slower, benchmarks/bench_fiedler.py); the coordinator then keeps evaluation and in-process
+    kernels apart (PolicyEvaluator.blocks_xla_pool), which avoids the deadlock."""
     n = weights.shape[-1]
     if n < 2:
         raise ValueError(f"lambda_2 needs n >= 2 nodes, got {n}")
+    if n > JACOBI_MAX_NODES:
+        return jnp.linalg.eigvalsh(laplacian(weights))[..., 1]
     q = jnp.asarray(_ones_complement_basis(n), weights.dtype)
     lap = laplacian(weights)
     m = jnp.einsum("ia,...ij,jb->...ab", q, lap, q)
