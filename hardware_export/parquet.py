@@ -144,12 +144,7 @@ def _read_arrays(path: Path, table: pa.Table, meta: dict[str, str]) -> dict[str,
         size = int(np.prod(shape, dtype=np.int64))
         if name not in table.column_names:
             raise BundleError(f"{path}: missing column {name} (listed in radium.arrays)")
-        column = table.column(name)
-        if column.null_count:
-            raise BundleError(f"{path}: column {name} has nulls")
-        if not pa.types.is_fixed_size_list(column.type) or column.type.list_size != size:
-            raise BundleError(f"{path}: column {name} must be fixed_size_list<float>[{size}] "
-                              f"for shape {list(shape)}, got {column.type}")
+        column = _fixed_list_column(path, table, name, size, f" for shape {list(shape)}")
         field_meta = table.schema.field(name).metadata or {}
         if json.loads(field_meta.get(b"radium.shape", b"null")) != list(shape):
             raise BundleError(f"{path}: column {name}: field shape "
@@ -158,6 +153,17 @@ def _read_arrays(path: Path, table: pa.Table, meta: dict[str, str]) -> dict[str,
         flat = np.asarray(column.combine_chunks().flatten(), np.float32)
         out[name] = flat.reshape((table.num_rows, *shape))
     return out
+
+
+def _fixed_list_column(path, table: pa.Table, name: str, size: int, why: str = "") -> pa.ChunkedArray:
+    """table[name], checked: no nulls, fixed_size_list of `size` values (else BundleError)."""
+    column = table.column(name)
+    if column.null_count:
+        raise BundleError(f"{path}: column {name} has nulls")
+    if not pa.types.is_fixed_size_list(column.type) or column.type.list_size != size:
+        raise BundleError(f"{path}: column {name} must be fixed_size_list<float>[{size}]{why}, "
+                          f"got {column.type}")
+    return column
 
 
 def _read(path: str | Path, kind: str) -> tuple[pa.Table, dict[str, str], np.ndarray]:
@@ -175,12 +181,7 @@ def _read(path: str | Path, kind: str) -> tuple[pa.Table, dict[str, str], np.nda
         raise BundleError(f"{path}: radium.schema_version is {meta.get('radium.schema_version')!r}; "
                           f"this reader understands {SCHEMA_VERSION!r}")
     vector, dim = meta["radium.vector"], int(meta["radium.dim"])
-    column = table.column(vector)
-    if column.null_count:
-        raise BundleError(f"{path}: column {vector} has nulls")
-    if not pa.types.is_fixed_size_list(column.type) or column.type.list_size != dim:
-        raise BundleError(f"{path}: column {vector} must be fixed_size_list<float>[{dim}], "
-                          f"got {column.type}")
+    column = _fixed_list_column(path, table, vector, dim)
     values = np.asarray(column.combine_chunks().flatten(), np.float32).reshape(-1, dim)
     for block in json.loads(meta["radium.blocks"]):
         sub = table.column(f"{vector}.{block['name']}")
