@@ -76,6 +76,8 @@ bench: setup
 	$(PY) benchmarks/bench_experiment.py
 	$(PY) benchmarks/bench_executors.py
 	$(PY) benchmarks/bench_overhead.py
+	$(PY) benchmarks/bench_fiedler.py
+	$(PY) benchmarks/bench_render.py
 
 mlflow-ui: setup
 	MLFLOW_SERVER_ENABLE_JOB_EXECUTION=false $(VENV)/bin/mlflow ui --backend-store-uri sqlite:///mlflow.db \
