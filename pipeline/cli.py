@@ -100,7 +100,24 @@ def _study(args) -> int:
             print(f"error: no study {args.study_id!r}: {folder / 'study.json'} does not exist",
                   file=sys.stderr)
             return 2
-        write_report(folder, out_dir=out, runtime_trials=args.runtime_trials)
+        import json
+
+        from rich.console import Console
+
+        from pipeline.study import STUDY_EXPERIMENT
+        from pipeline.tracking import make_tracker
+
+        record = json.loads((folder / "study.json").read_text())
+        tracker = make_tracker(bool(record.get("mlflow_run_id")), record["tracking_uri"],
+                               STUDY_EXPERIMENT, args.study_id, tags={},
+                               resume_run_id=record.get("mlflow_run_id"))  # the study's own run
+        status = "FAILED"
+        try:
+            write_report(folder, out_dir=out, runtime_trials=args.runtime_trials,
+                         tracker=tracker, console=Console(stderr=True))
+            status = "FINISHED"
+        finally:
+            tracker.end(status)
         return 0
     try:
         plan = load_study_plan(
