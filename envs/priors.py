@@ -29,3 +29,17 @@ def uniform_sample(key, n: int, lower, upper):
 def gaussian_sample(key, n: int, mean, std, dim: int):
     """(n, dim) normal draws."""
     return mean + std * jax.random.normal(key, (n, dim), dtype=jnp.float32)
+
+
+def block_mean_gaussian_logpdf(theta, theta0, layout, scale: float = 1.0):
+    """The vision policies' prior around theta0 (spec 1.9): mean over the layout's weight arrays
+    of the mean over entries of log N(theta - theta0; 0, scale^2) (a "block mean", so a 50k-weight
+    network's prior does not swamp the cost term). layout: envs.policies.ParamLayout or sizes."""
+    sizes = layout.sizes if hasattr(layout, "sizes") else tuple(layout)
+    z = (theta - theta0) / scale
+    per_entry = -0.5 * z * z - jnp.log(scale) - 0.5 * jnp.log(2.0 * jnp.pi)
+    total, start = 0.0, 0
+    for n in sizes:
+        total = total + jnp.mean(per_entry[..., start:start + n], axis=-1)
+        start += n
+    return total / len(sizes)

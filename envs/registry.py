@@ -38,6 +38,13 @@ def _formation(n: int) -> Callable[[], Task]:
     return build
 
 
+def _vision(module: str, factory: str, *args) -> Callable[[], Task]:
+    """A vision task built by `envs.<module>.task.<factory>(*args)` (imported on first use)."""
+    def build() -> Task:
+        return getattr(importlib.import_module(f"envs.{module}.task"), factory)(*args)
+    return build
+
+
 _REGISTRY: dict[str, Callable[[], Task]] = {
     "power14": _power("case14"),
     "power57": _power("case57"),
@@ -46,7 +53,16 @@ _REGISTRY: dict[str, Callable[[], Task]] = {
     "search12v20": _search("search12v20"),
     "formation5": _formation(5),
     "formation10": _formation(10),
+    "highway": _vision("highway", "make_highway_task", "highway"),
+    "highway_car": _vision("highway", "make_highway_task", "highway_car"),
+    "intersection": _vision("intersection", "make_intersection_task"),
+    "drone_static": _vision("drone", "make_drone_task", "drone_static"),
+    "drone_dynamic": _vision("drone", "make_drone_task", "drone_dynamic"),
+    "grasp_box": _vision("grasp", "make_grasp_task", "grasp_box"),
+    "grasp_mug": _vision("grasp", "make_grasp_task", "grasp_mug"),
 }
+VISION_TASKS = ("highway", "highway_car", "intersection", "drone_static", "drone_dynamic",
+                "grasp_box", "grasp_mug")
 
 TASK_NAMES: tuple[str, ...] = tuple(sorted(_REGISTRY))  # the built-in tasks
 TASK_MODULES_ENV = "RADIUM_TASK_MODULES"

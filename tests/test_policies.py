@@ -1,0 +1,123 @@
+"""The shared policy networks and the bicycle / LQR model: sizes, shapes, known answers."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from envs.policies import ParamLayout, conv2d, conv_transpose2d, make_cnn_policy, make_mlp, make_unet
+from envs.priors import block_mean_gaussian_logpdf
+from envs.vehicles import Bicycle, bicycle_step, dlqr, linear_interpolate, linearised, lqr_gain
+from envs.weights import load_theta0, save_theta0
+
+DRIVING = ((32, 32, 4), [(32, 6, 1), (32, 6, 1), (1, 6, 1)], 1, [32, 32], 2)
+DRONE = ((32, 32, 4), [(32, 7, 1)] * 2 + [(1, 7, 1)], 5, [64] * 4, 2)
+
+
+def test_paper_parameter_counts():
+    # spec 3.5 / 3.6 / 3.7: driving actor 53,123, drone 83,619, affordance U-Net 266,247
+    assert make_cnn_policy(*DRIVING).size == 53_123
+    assert make_cnn_policy(*DRONE).size == 83_619
+    assert make_unet().size == 266_247
+
+
+def test_layout_round_trip_and_errors():
+    layout = ParamLayout((("a", (2, 3)), ("b", (4,))))
+    flat = jnp.arange(10.0)
+    parts = layout.unflatten(flat)
+    assert parts["a"].shape == (2, 3) and float(parts["b"][0]) == 6.0
+    np.testing.assert_array_equal(layout.flatten(parts), flat)
+    assert layout.unflatten(jnp.ones((5, 10)))["a"].shape == (5, 2, 3)
+    with pytest.raises(ValueError, match="layout wants 10"):
+        layout.unflatten(jnp.ones(9))
+    with pytest.raises(KeyError, match="'b' missing"):
+        layout.flatten({"a": parts["a"]})
+
+
+def test_conv_matches_direct_sum():
+    x = jax.random.normal(jax.random.PRNGKey(0), (5, 6, 2))
+    w = jax.random.normal(jax.random.PRNGKey(1), (3, 3, 2, 4))
+    b = jnp.arange(4.0)
+    y = conv2d(x, w, b, stride=2)
+    assert y.shape == (2, 2, 4)
+    direct = jnp.einsum("ijc,ijco->o", x[2:5, 2:5], w) + b  # output pixel (1, 1)
+    np.testing.assert_allclose(y[1, 1], direct, rtol=1e-5)
+
+
+def test_conv_transpose_size_rule_and_adjoint():
+    # PyTorch: out = (in - 1) s + k + output_padding; conv_transpose is the adjoint of conv
+    x = jax.random.normal(jax.random.PRNGKey(2), (3, 3, 2))
+    w = jax.random.normal(jax.random.PRNGKey(3), (7, 7, 2, 1))
+    assert conv_transpose2d(x, w, jnp.zeros(1), 2, 1).shape == (12, 12, 1)
+    big = jax.random.normal(jax.random.PRNGKey(4), (11, 11, 1))
+    lhs = jnp.sum(conv_transpose2d(x, w, jnp.zeros(1), 2) * big)
+    wt = jnp.swapaxes(w, 2, 3)[::-1, ::-1]  # conv with the flipped kernel is the adjoint
+    rhs = jnp.sum(x * conv2d(big, wt, jnp.zeros(2), 2))
+    np.testing.assert_allclose(lhs, rhs, rtol=1e-4)
+
+
+def test_networks_run_batched_and_finite():
+    net = make_cnn_policy((12, 12, 1), [(4, 3, 1), (1, 3, 1)], 2, [8], 2)
+    flat = net.init(jax.random.PRNGKey(0))
+    images = jax.random.uniform(jax.random.PRNGKey(1), (3, 12, 12, 1))
+    out = jax.vmap(net.apply, in_axes=(None, 0, 0))(flat, images, jnp.ones((3, 2)))
+    assert out.shape == (3, 2) and bool(jnp.all(jnp.isfinite(out)))
+    mlp = make_mlp(3, [5], 1, "tanh")
+    assert mlp.size == 3 * 5 + 5 + 5 + 1
+    unet = make_unet()
+    mask, head = unet.apply(unet.init(jax.random.PRNGKey(2)), jnp.ones((64, 64, 1)))
+    assert mask.shape == (64, 64) and head.shape == (6,)
+    assert bool(jnp.all((mask > 0) & (mask < 1)))
+
+
+def test_block_mean_prior_peaks_at_theta0():
+    layout = ParamLayout((("a", (3,)), ("b", (1,))))
+    theta0 = jnp.array([1.0, 2.0, 3.0, 4.0])
+    at0 = block_mean_gaussian_logpdf(theta0, theta0, layout)
+    moved = block_mean_gaussian_logpdf(theta0.at[3].add(1.0), theta0, layout)
+    np.testing.assert_allclose(at0, -0.5 * np.log(2 * np.pi), rtol=1e-6)
+    np.testing.assert_allclose(at0 - moved, 0.5 * 0.5, rtol=1e-5)  # block b's mean, halved
+
+
+def test_bicycle_straight_line_and_clipping():
+    car = Bicycle()
+    s = jnp.array([0.0, 0.0, 0.0, 10.0])
+    s1 = bicycle_step(car, s, jnp.array([5.0, 0.0]))  # accel clipped to 2
+    np.testing.assert_allclose(s1, [1.0, 0.0, 0.0, 10.2], rtol=1e-6)
+    turn = bicycle_step(car, s, jnp.array([0.0, 1.0]))  # steer clipped to 0.1
+    np.testing.assert_allclose(turn[2], 10.0 * np.tan(0.1) * 0.1, rtol=1e-6)
+
+
+def test_dlqr_solves_the_riccati_equation_and_stabilises():
+    a, b = linearised(Bicycle(), 0.0, 8.5)
+    k = dlqr(a, b, np.eye(4), np.eye(2))
+    closed = a - b @ k
+    assert np.max(np.abs(np.linalg.eigvals(closed))) < 1.0
+    np.testing.assert_allclose(lqr_gain(Bicycle(), 0.0, 8.5), k)
+    # scalar case with the closed-form Riccati solution: a = b = q = r = 1 -> p = (1 + sqrt 5) / 2
+    p = (1 + np.sqrt(5)) / 2
+    np.testing.assert_allclose(dlqr(np.eye(1), np.eye(1), np.eye(1), np.eye(1)), [[p / (1 + p)]])
+
+
+def test_linear_interpolate_ends_and_middle():
+    pts = jnp.array([[0.0, 0.0], [10.0, 0.0], [10.0, 4.0]])
+    np.testing.assert_allclose(linear_interpolate(pts, 0.0), [0, 0])
+    np.testing.assert_allclose(linear_interpolate(pts, 0.75), [10, 2])
+    np.testing.assert_allclose(linear_interpolate(pts, 1.5), [10, 4])
+
+
+def test_weights_file_round_trip_and_errors(tmp_path):
+    path = save_theta0(tmp_path / "t.npz", np.arange(4.0), {"method": "test"})
+    import envs.weights as w
+    old = w.WEIGHTS_DIR
+    try:
+        w.WEIGHTS_DIR = tmp_path
+        theta, info = load_theta0("t", 4)
+        assert info == {"method": "test"} and theta.dtype == np.float32
+        with pytest.raises(ValueError, match=r"needs \(5,\)"):
+            load_theta0("t", 5)
+        with pytest.raises(FileNotFoundError, match="make pretrain TASK=nope"):
+            load_theta0("nope", 4)
+    finally:
+        w.WEIGHTS_DIR = old
+    assert path.is_file()
