@@ -19,7 +19,7 @@ BUNDLE ?=
 POSES ?=
 
 .PHONY: setup test experiment sweep study study-report bench mlflow-ui clean help
-.PHONY: export robotarium-analyze
+.PHONY: export robotarium-analyze pretrain render
 
 help:
 	@echo "make setup                      one virtual environment (.venv) with pinned dependencies"
@@ -32,6 +32,8 @@ help:
 	@echo "make study-report STUDY=<id>    rebuild a study's figures and tables from MLflow"
 	@echo "make export RUN=<run_id>        the hardware bundle bundles/<task>/<run_id>/ of a finished run"
 	@echo "make robotarium-analyze BUNDLE=bundles/search3v5/<run_id> POSES=poses_repaired_scenario0.npy   measured vs predicted"
+	@echo "make pretrain TASK=highway      train a vision task's theta0 into envs/weights/<task>.npz (ARGS='--quick')"
+	@echo "make render TASK=highway        docs/images/<task>.png: what the policy sees (SEED=0)"
 	@echo "make bench                      benchmarks (power flow throughput, end-to-end run)"
 	@echo "make mlflow-ui                  the MLflow dashboard on http://127.0.0.1:$(MLFLOW_PORT)"
 
@@ -66,6 +68,12 @@ study-report: setup
 export: setup
 	@test -n "$(RUN)" || { echo "usage: make export RUN=<run_id>"; exit 2; }
 	$(PY) -m pipeline export $(RUN) $(ARGS)
+
+pretrain: setup
+	$(PY) -m pipeline pretrain $(TASK) $(if $(SEED),--seed $(SEED)) $(ARGS)
+
+render: setup
+	$(PY) -m pipeline render $(TASK) $(if $(SEED),--seed $(SEED)) $(ARGS)
 
 robotarium-analyze: setup
 	@test -n "$(BUNDLE)" -a -n "$(POSES)" || { echo "usage: make robotarium-analyze BUNDLE=<bundle folder> POSES=<poses .npy>"; exit 2; }

@@ -63,6 +63,18 @@ _REGISTRY: dict[str, Callable[[], Task]] = {
 }
 VISION_TASKS = ("highway", "highway_car", "intersection", "drone_static", "drone_dynamic",
                 "grasp_box", "grasp_mug")
+# Where each vision task's `pretrain(task_name, key, quick=False) -> (theta0, info)` lives.
+PRETRAIN_MODULES = {"highway": "highway", "highway_car": "highway", "intersection": "intersection",
+                    "drone_static": "drone", "drone_dynamic": "drone",
+                    "grasp_box": "grasp", "grasp_mug": "grasp"}
+
+
+def pretrainer(name: str) -> Callable:
+    """The function that trains task `name`'s initial policy theta0 (vision tasks only)."""
+    if name not in PRETRAIN_MODULES:
+        raise UnknownTaskError(f"task {name!r} has no pretraining (its theta0 is random); tasks "
+                               f"with a pretrained policy: {', '.join(PRETRAIN_MODULES)}")
+    return importlib.import_module(f"envs.{PRETRAIN_MODULES[name]}.pretrain").pretrain
 
 TASK_NAMES: tuple[str, ...] = tuple(sorted(_REGISTRY))  # the built-in tasks
 TASK_MODULES_ENV = "RADIUM_TASK_MODULES"

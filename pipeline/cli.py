@@ -64,7 +64,60 @@ def build_parser() -> argparse.ArgumentParser:
     export.add_argument("--task", help="the run's task, if the run id exists for several")
     export.add_argument("--runs", help="the runs folder (default: runs/ of the project)")
     export.add_argument("--out", help="the bundles folder (default: bundles/ of the project)")
+    pretrain = sub.add_parser("pretrain", help="train a vision task's initial policy theta0 into "
+                                                "envs/weights/<task>.npz (envs/<family>/pretrain.py)")
+    pretrain.add_argument("task", help="a vision task, e.g. highway")
+    pretrain.add_argument("--seed", type=int, default=0, help="training seed (default 0)")
+    pretrain.add_argument("--quick", action="store_true", help="a tiny run (seconds), for checks")
+    pretrain.add_argument("--out", help="weights file (default: envs/weights/<task>.npz)")
+    pretrain.add_argument("--no-tracking", action="store_true", help="do not log to MLflow")
+    render = sub.add_parser("render", help="a PNG of what a vision task's policy sees (theta0, "
+                                            "one prior sample of phi)")
+    render.add_argument("task", help="a vision task, e.g. highway")
+    render.add_argument("--seed", type=int, default=0, help="seed of the phi sample (default 0)")
+    render.add_argument("--out", help="PNG path (default: docs/images/<task>.png)")
+    render.add_argument("--columns", type=int, default=6, help="frames shown (default 6)")
     return parser
+
+
+def _pretrain(args) -> int:
+    from pathlib import Path
+
+    from envs.registry import UnknownTaskError
+    from pipeline.pretrain import run_pretrain
+
+    try:
+        info = run_pretrain(args.task, seed=args.seed, quick=args.quick,
+                            out=Path(args.out) if args.out else None,
+                            tracking=not args.no_tracking)
+    except UnknownTaskError as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    shown = {k: v for k, v in info.items() if not isinstance(v, (list, dict))}
+    print("\n".join(f"{k}: {v}" for k, v in sorted(shown.items())))
+    return 0
+
+
+def _render(args) -> int:
+    from pathlib import Path
+
+    from envs.registry import UnknownTaskError
+    from pipeline.runtime import configure_jax, project_dir
+    from pipeline.views import NotAVisionTaskError, render_task_view
+
+    if args.columns < 1:
+        print(f"error: --columns must be at least 1; got {args.columns}", file=sys.stderr)
+        return 2
+    configure_jax()
+    out = Path(args.out) if args.out else project_dir() / "docs" / "images" / f"{args.task}.png"
+    try:
+        view = render_task_view(args.task, out, seed=args.seed, columns=args.columns)
+    except (UnknownTaskError, NotAVisionTaskError) as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    print(f"{view['path']}: {view['frames']} frames of {view['image_shape'][0]}x"
+          f"{view['image_shape'][1]}, cost {view['cost']:.3f}{' (a failure)' if view['failure'] else ''}")
+    return 0
 
 
 def _export(args) -> int:
@@ -165,6 +218,10 @@ def main(argv: list[str] | None = None) -> int:
     # key=value overrides may come after options too (`experiment power57 --seed 3 rounds=5`),
     # which a plain nargs="*" positional does not accept: collect those leftovers here.
     args, extra = parser.parse_known_args(argv)
+    if args.command in ("pretrain", "render"):
+        if extra:
+            parser.error(f"unrecognized arguments: {' '.join(extra)}")
+        return _pretrain(args) if args.command == "pretrain" else _render(args)
     if args.command == "export":
         if extra:
             parser.error(f"unrecognized arguments: {' '.join(extra)}")

@@ -382,6 +382,11 @@ def run_experiment(config: ExperimentConfig, run_id: str | None = None, console=
                              **_prefixed("final/repaired", state.repaired),
                              "final/wall_time_seconds": wall,
                              "final/predicted_failures": float((failure_costs > task.failure_level).sum())})
+        from pipeline.views import has_camera, write_run_views
+
+        if has_camera(task):  # what the policy sees, before and after repair, in MLflow too
+            theta0 = np.asarray(task.init_theta(keys.init_theta, config.chains))[0]  # chain 0
+            write_run_views(run_dir, task, theta0, final_theta, state.phis, failure_costs)
         tracker.log_artifacts(run_dir)
         status = "FINISHED"
         print_summary(console, summary)

@@ -52,5 +52,7 @@ def write_png(path, image, lo: float | None = None, hi: float | None = None,
         pixels = pixels.repeat(scale, axis=0).repeat(scale, axis=1)
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_bytes(encode_png(pixels))
+    tmp = path.with_name(path.name + ".tmp")  # atomic: a reader never sees half a PNG
+    tmp.write_bytes(encode_png(pixels))
+    tmp.replace(path)
     return path
