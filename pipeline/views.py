@@ -14,6 +14,8 @@ import numpy as np
 from envs.render.png import to_uint8, write_png
 
 CAMERA_KEYS = ("camera_rgb", "camera_depth")
+# Further per-pixel outputs in [0, 1] shown below the camera rows when a task has them.
+EXTRA_IMAGE_KEYS = ("affordance_true", "affordance_pred")
 
 
 class NotAVisionTaskError(ValueError):
@@ -21,16 +23,18 @@ class NotAVisionTaskError(ValueError):
 
 
 def camera_frames(outcome) -> dict[str, np.ndarray]:
-    """The camera arrays of a simulate() outcome: camera_rgb (T, H, W, 3), camera_depth (T, H, W)."""
-    return {k: np.asarray(outcome[k]) for k in CAMERA_KEYS if k in outcome}
+    """The camera arrays of a simulate() outcome: camera_rgb (T, H, W, 3), camera_depth (T, H, W),
+    and any EXTRA_IMAGE_KEYS (T, H, W) in [0, 1]."""
+    return {k: np.asarray(outcome[k]) for k in CAMERA_KEYS + EXTRA_IMAGE_KEYS if k in outcome}
 
 
 def contact_sheet(frames: dict[str, np.ndarray], columns: int = 6, scale: int = 8,
                   gap: int = 2) -> np.ndarray:
     """uint8 (rows * (H s + gap), columns * (W s + gap), 3): `columns` evenly spaced times, one
-    row per camera key (depth scaled over the whole rollout, near = bright)."""
+    row per camera key (depth scaled over the whole rollout, near = bright; extra images: value
+    0 = black, 1 = white)."""
     rows = []
-    for key in CAMERA_KEYS:
+    for key in CAMERA_KEYS + EXTRA_IMAGE_KEYS:
         if key not in frames:
             continue
         seq = frames[key]
@@ -41,13 +45,16 @@ def contact_sheet(frames: dict[str, np.ndarray], columns: int = 6, scale: int = 
             lo, hi = (float(hit.min()), float(hit.max())) if hit.size else (0.0, 1.0)
         tiles = []
         for t in times:
-            img = to_uint8(seq[t], lo, hi)
+            frame = seq[t]
+            if key in EXTRA_IMAGE_KEYS:
+                frame = np.repeat(frame[..., None], 3, axis=-1)  # as grey RGB: bright = high
+            img = to_uint8(frame, lo, hi)
             if img.ndim == 2:
                 img = np.repeat(img[..., None], 3, axis=-1)
             img = img.repeat(scale, 0).repeat(scale, 1)
             tiles.append(np.pad(img, ((0, gap), (0, gap), (0, 0)), constant_values=255))
         rows.append(np.concatenate(tiles, axis=1))
-    if not rows:
+    if not any(k in frames for k in CAMERA_KEYS):
         raise NotAVisionTaskError("the outcome has no camera images")
     width = max(r.shape[1] for r in rows)
     rows = [np.pad(r, ((0, 0), (0, width - r.shape[1]), (0, 0)), constant_values=255) for r in rows]
@@ -66,7 +73,7 @@ def render_task_view(task_name: str, out: Path, seed: int = 0, theta=None, phi=N
     phi = task.sample_phi(k_phi, 1)[0] if phi is None else phi
     outcome = jax.jit(task.simulate)(theta, phi)
     frames = camera_frames(outcome)
-    if not frames:
+    if not any(k in frames for k in CAMERA_KEYS):
         raise NotAVisionTaskError(f"task {task_name!r} has no camera: simulate() returns no "
                                   f"{' or '.join(CAMERA_KEYS)}")
     sheet = contact_sheet(frames, columns=columns, scale=scale)

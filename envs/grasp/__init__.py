@@ -1,0 +1,1 @@
+"""Grasping tasks (grasp_box, grasp_mug): a U-Net predicts grasp affordance from a depth image."""
