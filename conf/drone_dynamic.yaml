@@ -1,0 +1,36 @@
+# Drone landing, 3 trees, 2 of them moving: xy + 2 velocities + wind (phi dim 12) (envs/drone, spec 3.6).
+# Hyper-parameters of the published drone figures (spec 2: make_plots_vision.py filters the
+# wandb project drone-predict-repair-10x10, group mala_lr_1.0e-02/2.0e-04_clip_1.0e+00):
+# 10 rounds x 10 steps, 5 chains, step 2e-4 (theta) / 1e-2 (phi), gradient clip 1, L = 10,
+# no quenching. The run script drone_landing/run_repair_experiments_dynamic.sh (5 x 5, --moving_obstacles) has 5 x 5 with
+# step 1e-2 for both and no clip. J* = 6.5 is the task's failure_level. Tempering: the research
+# drone schedule is 1 - exp(-40 (t + 0.3)); our loop has no offset, so alpha = 40 alone.
+task: drone_dynamic
+method: r1            # r1 | r0 | gd_a | gd_r | l2c (| ula)
+seed: 0
+executor: ray         # ray (chains in Ray actors, see ray:) | local (all chains in this process)
+rounds: 10            # N
+steps_per_round: 10   # K
+chains: 5             # n, per population
+quench_rounds: 0      # n_q
+quench_dps_only: true
+tempering_alpha: 40.0
+repair:               # theta: CNN policy weights (83,619)
+  step_size: 2.0e-4
+  grad_clip: 1.0
+  potential_scale: 10.0
+predict:              # phi: tree xy (m), tree velocities (m/s), wind (m/s)
+  step_size: 1.0e-2
+  grad_clip: 1.0
+  potential_scale: 10.0
+l2c:
+  perturbation_stddev: 0.05   # research drone L2C group: reinforce_l2c_0.05
+  baseline_update_rate: 0.5
+evaluation:
+  test_set_size: 1000   # one evaluation = 1000 forward rollouts, ~0.26 s each on 1 CPU core (~4-5 min)
+  test_every: 5         # rounds 5 and 10 (and the last): 2 evaluations per run
+ray:                  # executor=ray only
+  address: null       # null: $RAY_ADDRESS if set, else start a local Ray on this machine's cores
+  chains_per_actor: auto
+  max_restarts: 3
+  pin_cpus: false
