@@ -38,7 +38,8 @@ MANIFEST = "manifest.json"
 REQUIRED_FILES = ("policy.parquet", "failures.parquet", "README.md")
 # task name -> "module:attribute" of its hardware target (imported only when a bundle needs it).
 # The car bundle adds "highway_car": "hardware_export.car:CarTarget" once that task exists.
-TARGETS: dict[str, str] = {"search3v5": "hardware_export.robotarium:RobotariumTarget"}
+TARGETS: dict[str, str] = {"search3v5": "hardware_export.robotarium:RobotariumTarget",
+                           "highway_car": "hardware_export.car:CarTarget"}
 POLICIES = ("repaired", "nominal")  # the simulated outcome of each, per failure scenario
 
 
@@ -322,6 +323,15 @@ def _check_npy(path: Path, entry: Mapping[str, Any]) -> None:
         raise BundleError(f"{path}: dtype {a.dtype}, {MANIFEST} says {entry['dtype']}")
 
 
+def _check_onnx(path: Path) -> None:
+    import onnx
+
+    try:
+        onnx.checker.check_model(onnx.load_model(str(path)), full_check=True)
+    except Exception as err:  # onnx raises DecodeError, ValidationError, ...: name the file
+        raise BundleError(f"{path}: not a valid ONNX model ({type(err).__name__}: {err})") from None
+
+
 def load_bundle(path: str | Path) -> Bundle:
     """Read a bundle folder and check it; BundleError names the first bad file.
 
@@ -351,6 +361,8 @@ def load_bundle(path: str | Path) -> Bundle:
         p = files[entry["path"]]
         if p.suffix == ".npy":
             _check_npy(p, entry)
+        elif p.suffix == ".onnx":
+            _check_onnx(p)
         elif p.suffix == ".json":
             try:
                 json.loads(p.read_text())
