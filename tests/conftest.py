@@ -1,11 +1,22 @@
-"""Shared test set-up: JAX's persistent compilation cache in the project folder, small configs."""
+"""Shared test set-up: fast XLA compiles, JAX's persistent compilation cache in the project
+folder, small configs.
+
+The suite is compile-bound (small configs, many kernels): XLA's LLVM backend optimisations are
+off for tests (measured on a test subset, cold cache: 156 s -> 95 s; the renderer's gradient
+kernels 3x faster to compile). Results are the same computations, only less optimised code;
+benchmarks and experiments compile fully. RADIUM_TEST_FULL_XLA=1 keeps the default flags.
+"""
 
 from __future__ import annotations
 
 import os
 from pathlib import Path
 
-import pytest
+TEST_XLA_FLAGS = "--xla_backend_optimization_level=0 --xla_llvm_disable_expensive_passes=true"
+if os.environ.get("RADIUM_TEST_FULL_XLA") != "1":  # before JAX is imported; Ray actors inherit it
+    os.environ["XLA_FLAGS"] = f"{os.environ.get('XLA_FLAGS', '')} {TEST_XLA_FLAGS}".strip()
+
+import pytest  # noqa: E402
 
 ROOT = Path(__file__).resolve().parent.parent
 
