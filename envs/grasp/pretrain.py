@@ -27,7 +27,7 @@ from envs.grasp import scene as gs
 from envs.grasp.task import KINDS, PHI_MEAN, PHI_STD, FAILURE_LEVEL, policy_network, predict
 
 TRAIN_EXAMPLES = 800
-MAX_EPOCHS = 15
+MAX_EPOCHS = 40            # measured: the box stops after epoch 2, the mug after epoch 27
 BATCH = 32
 FINGER_WEIGHT = 0.1           # loss = MSE(affordance) + FINGER_WEIGHT MSE(fingers); spec: 1
 LEARNING_RATE = 1e-3
