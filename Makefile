@@ -86,6 +86,7 @@ bench: setup
 	$(PY) benchmarks/bench_overhead.py
 	$(PY) benchmarks/bench_fiedler.py
 	$(PY) benchmarks/bench_render.py
+	$(PY) benchmarks/bench_vision.py
 
 mlflow-ui: setup
 	MLFLOW_SERVER_ENABLE_JOB_EXECUTION=false $(VENV)/bin/mlflow ui --backend-store-uri sqlite:///mlflow.db \

@@ -1,0 +1,131 @@
+"""Rollout time of every vision task, forward and with reverse-mode AD, next to the paper's GPU.
+
+Why: issue 5's speed goals on this CPU: forward <= half the paper's RTX A4000 figure, with exact
+gradients <= the paper's figure in one process and <= half of it in throughput with one
+single-threaded worker per core. A rollout = J(theta0, phi) for a prior sample (and its gradient
+w.r.t. theta and phi). Run: nice .venv/bin/python benchmarks/bench_vision.py [--tasks a,b]
+[--repeats 5] [--no-throughput]  ->  benchmarks/results/vision.json
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import statistics
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+OUT = ROOT / "benchmarks" / "results" / "vision.json"
+PAPER_GPU = {  # seconds per rollout on an RTX A4000 (paper, runtime table): forward, with AD
+    "highway": (0.70, 1.72), "intersection": (2.22, 6.65), "drone_static": (0.39, 1.77),
+    "drone_dynamic": (0.39, 1.77), "grasp_box": (0.0045, 0.0049), "grasp_mug": (0.0045, 0.0049),
+}
+SINGLE_THREAD = "--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1"
+
+
+def _timed(fn, args, repeats: int) -> tuple[float, float, list[float]]:
+    import jax
+
+    t0 = time.perf_counter()
+    jax.block_until_ready(fn(*args))
+    compile_s = time.perf_counter() - t0
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        jax.block_until_ready(fn(*args))
+        times.append(time.perf_counter() - t0)
+    return statistics.median(times), compile_s, times
+
+
+def time_task(name: str, repeats: int, gradient_only: bool = False) -> dict:
+    """Median wall seconds of one rollout (forward, with AD) of task `name` in this process."""
+    import jax
+
+    from envs import make_task
+    from pipeline.runtime import configure_jax
+
+    configure_jax()
+    task = make_task(name)
+    k_theta, k_phi = jax.random.split(jax.random.PRNGKey(0))
+    theta, phi = task.init_theta(k_theta, 1)[0], task.sample_phi(k_phi, 1)[0]
+    out = {}
+    if not gradient_only:
+        f, fc, fa = _timed(jax.jit(task.cost), (theta, phi), repeats)
+        out.update(forward_s=f, forward_all_s=fa, compile_forward_s=fc)
+    grad = jax.jit(jax.value_and_grad(task.cost, argnums=(0, 1)))
+    g, gc, ga = _timed(grad, (theta, phi), repeats)
+    _, (g_theta, g_phi) = grad(theta, phi)
+    finite = bool(jax.numpy.all(jax.numpy.isfinite(g_theta)) and jax.numpy.all(jax.numpy.isfinite(g_phi)))
+    out.update(with_ad_s=g, with_ad_all_s=ga, compile_with_ad_s=gc, gradient_finite=finite)
+    return out
+
+
+def throughput(name: str, repeats: int) -> dict:
+    """One single-threaded worker per core, each timing `repeats` gradient rollouts after its own
+    compile; seconds per rollout = slowest worker's timed wall / (workers x repeats)."""
+    cores = sorted(os.sched_getaffinity(0))
+    env = dict(os.environ, XLA_FLAGS=SINGLE_THREAD)
+    procs = [subprocess.Popen(["taskset", "-c", str(c), sys.executable, __file__, "--worker", name,
+                               "--repeats", str(repeats)], env=env, stdout=subprocess.PIPE, text=True)
+             for c in cores]
+    results = [json.loads(p.communicate()[0].strip().splitlines()[-1]) for p in procs]
+    wall = max(sum(r["with_ad_all_s"]) for r in results)
+    return {"workers": len(cores), "repeats_each": repeats,
+            "with_ad_s_per_rollout": wall / (len(cores) * repeats),
+            "worker_medians_s": [r["with_ad_s"] for r in results]}
+
+
+def main() -> int:
+    from envs.registry import VISION_TASKS
+
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--tasks", default=",".join(t for t in VISION_TASKS))
+    parser.add_argument("--repeats", type=int, default=5)
+    parser.add_argument("--no-throughput", action="store_true")
+    parser.add_argument("--worker", help=argparse.SUPPRESS)
+    args = parser.parse_args()
+    if args.worker:
+        print(json.dumps(time_task(args.worker, args.repeats, gradient_only=True)))
+        return 0
+    results = json.loads(OUT.read_text()).get("results", {}) if OUT.exists() else {}
+    load = os.getloadavg()
+    for name in args.tasks.split(","):
+        r = time_task(name, args.repeats)
+        if not args.no_throughput:
+            r["throughput"] = throughput(name, args.repeats)
+        gpu = PAPER_GPU.get(name)
+        if gpu:
+            r["paper_gpu_s"] = {"forward": gpu[0], "with_ad": gpu[1]}
+            r["goals_s"] = {"forward": gpu[0] / 2, "with_ad_one_process": gpu[1],
+                            "with_ad_throughput": gpu[1] / 2}
+            r["meets"] = {"forward": r["forward_s"] <= gpu[0] / 2,
+                          "with_ad_one_process": r["with_ad_s"] <= gpu[1]}
+            if "throughput" in r:
+                r["meets"]["with_ad_throughput"] = r["throughput"]["with_ad_s_per_rollout"] <= gpu[1] / 2
+        results[name] = r
+        tp = r.get("throughput", {}).get("with_ad_s_per_rollout")
+        print(f"{name:14s} forward {r['forward_s']:.4f} s  with AD {r['with_ad_s']:.4f} s"
+              + (f"  throughput {tp:.4f} s/rollout" if tp else "")
+              + (f"  (paper GPU {gpu[0]} / {gpu[1]} s)" if gpu else "")
+              + f"  compile {r['compile_forward_s']:.0f} / {r['compile_with_ad_s']:.0f} s", flush=True)
+    import jax
+
+    out = {"benchmark": "vision_rollouts", "statistic": f"median of {args.repeats}",
+           "load_average_at_start": load, "results": results,
+           "machine": {"platform": platform.platform(), "cpus": os.cpu_count(),
+                       "jax": jax.__version__, "device": str(jax.devices()[0])}}
+    OUT.parent.mkdir(parents=True, exist_ok=True)
+    tmp = OUT.with_suffix(".tmp")
+    tmp.write_text(json.dumps(out, indent=2))
+    tmp.replace(OUT)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
