@@ -29,7 +29,7 @@ from envs.policies import make_cnn_policy
 from envs.render import RenderConfig, look_at, render_rgbd
 from envs.smooth import softmin
 from envs.task import Task, blocks_from_sizes
-from envs.weights import load_theta0
+from envs.weights import resolve_theta0
 
 TASKS = {"drone_static": (5, 0), "drone_dynamic": (3, 2)}  # name: (trees, moving trees)
 FAST_RENDER = RenderConfig(width=32, height=32, march_steps=48, shadow_steps=16, sharpness=100.0,
@@ -174,14 +174,7 @@ def make_drone_task(name: str, theta0: Any = "pretrained", **overrides) -> Task:
     if not 0 <= cfg.n_moving <= cfg.n_trees:
         raise ValueError(f"n_moving={cfg.n_moving} must be in [0, n_trees={cfg.n_trees}]")
     net = drone_network()
-    if isinstance(theta0, str):
-        if theta0 != "pretrained":
-            raise ValueError(f"theta0 must be 'pretrained' or an array, got {theta0!r}")
-        theta0_np, theta0_info = load_theta0(name, net.size)
-    else:
-        theta0_np, theta0_info = np.asarray(theta0, np.float32), {"source": "given"}
-        if theta0_np.shape != (net.size,):
-            raise ValueError(f"theta0 has shape {theta0_np.shape}, the policy needs ({net.size},)")
+    theta0_np, theta0_info = resolve_theta0(name, theta0, net.size)
     theta0_j = jnp.asarray(theta0_np)
 
     def simulate(theta, phi):

@@ -19,7 +19,7 @@ from envs.grasp import scene as gs
 from envs.policies import make_unet
 from envs.render import RenderConfig
 from envs.task import Task, blocks_from_sizes
-from envs.weights import load_theta0
+from envs.weights import resolve_theta0
 
 KINDS = {"grasp_box": "box", "grasp_mug": "mug"}
 FAILURE_LEVEL = 0.003
@@ -41,17 +41,6 @@ def predict(net, theta, depth):
     return net.apply(theta, (depth / gs.DEPTH_MAX)[..., None])
 
 
-def _resolve_theta0(name: str, theta0, size: int) -> np.ndarray:
-    if isinstance(theta0, str):
-        if theta0 != "pretrained":
-            raise ValueError(f"theta0 must be 'pretrained' or an array, got {theta0!r}")
-        return load_theta0(name, size)[0]
-    theta0 = np.asarray(theta0, np.float32)
-    if theta0.shape != (size,):
-        raise ValueError(f"{name}: theta0 has shape {theta0.shape}, the network needs ({size},)")
-    return theta0
-
-
 def make_grasp_task(name: str, render: RenderConfig | None = None, theta0="pretrained") -> Task:
     """The task `name` in KINDS. render: a RenderConfig (64 x 64: the U-Net's input size; fewer
     march steps for cheap tests); theta0: "pretrained" (envs/weights/<name>.npz) or an array."""
@@ -64,7 +53,7 @@ def make_grasp_task(name: str, render: RenderConfig | None = None, theta0="pretr
                          f"{cfg.width} x {cfg.height}")
     net = policy_network()
     layout = net.layout
-    theta0_np = _resolve_theta0(name, theta0, layout.size)
+    theta0_np = resolve_theta0(name, theta0, layout.size)[0]
     theta0_j = jnp.asarray(theta0_np)
     mean, std = jnp.asarray(PHI_MEAN, jnp.float32), jnp.asarray(PHI_STD, jnp.float32)
 

@@ -20,7 +20,7 @@ from envs.priors import block_mean_gaussian_logpdf
 from envs.render import RenderConfig, render_depth, render_rgbd
 from envs.task import Task, blocks_from_sizes
 from envs.vehicles import Bicycle, lqr_gain
-from envs.weights import load_theta0
+from envs.weights import resolve_theta0
 from envs.highway import policy as pol
 
 Array = jax.Array
@@ -197,14 +197,7 @@ def rollout(cfg: HighwayConfig, act, theta: Array, phi: Array, record: bool = Fa
 
 def build_task(cfg: HighwayConfig, theta0: Any = "pretrained") -> Task:
     layout, net_info, act = make_policy(cfg)
-    if isinstance(theta0, str):
-        if theta0 != "pretrained":
-            raise ValueError(f"theta0 must be an array or 'pretrained', got {theta0!r}")
-        theta0_arr, weights_info = load_theta0(cfg.name, layout.size)
-    else:
-        theta0_arr, weights_info = np.asarray(theta0, np.float32), {"source": "explicit array"}
-        if theta0_arr.shape != (layout.size,):
-            raise ValueError(f"theta0 has shape {theta0_arr.shape}, policy needs ({layout.size},)")
+    theta0_arr, weights_info = resolve_theta0(cfg.name, theta0, layout.size)
     theta0_j = jnp.asarray(theta0_arr)
     n_cars, n_pts = len(cfg.others_init), len(cfg.nominal_waypoints[0])
     nominal = jnp.asarray(cfg.nominal_waypoints, jnp.float32).reshape(-1)

@@ -23,7 +23,7 @@ from envs.render import RenderConfig, render_rgbd
 from envs.render.objects import CAR_HEIGHT, CAR_LENGTH, CAR_WIDTH
 from envs.task import Task, blocks_from_sizes
 from envs.vehicles import Bicycle, bicycle_step, dlqr, linearised
-from envs.weights import load_theta0
+from envs.weights import resolve_theta0
 
 Array = jax.Array
 TASK_NAME = "intersection"
@@ -157,14 +157,7 @@ def make_intersection_task(name: str = TASK_NAME, *, render: RenderConfig | None
     c = Crossing(**overrides)
     cfg = FAST_RENDER if render is None else render
     net = make_cnn_policy(*POLICY_SPEC)
-    if isinstance(theta0, str):
-        if theta0 != "pretrained":
-            raise ValueError(f"theta0 must be 'pretrained' or an array, got {theta0!r}")
-        theta0_arr, theta0_info = load_theta0(TASK_NAME, net.size)
-    else:
-        theta0_arr, theta0_info = np.asarray(theta0, np.float32), {"source": "explicit array"}
-        if theta0_arr.shape != (net.size,):
-            raise ValueError(f"theta0 has shape {theta0_arr.shape}, the policy needs ({net.size},)")
+    theta0_arr, theta0_info = resolve_theta0(TASK_NAME, theta0, net.size)
     theta0_j = jnp.asarray(theta0_arr)
     nominal = jnp.asarray(nominal_phi())
     phi_std = float(np.sqrt(c.noise_scale))

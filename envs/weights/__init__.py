@@ -50,3 +50,16 @@ def save_theta0(path: Path, theta: np.ndarray, info: dict) -> Path:
     np.savez(tmp, theta=np.asarray(theta, np.float32), info=np.asarray(json.dumps(info, sort_keys=True)))
     tmp.replace(path)
     return path
+
+
+def resolve_theta0(task: str, theta0, size: int) -> tuple[np.ndarray, dict]:
+    """A task factory's `theta0` argument: "pretrained" loads the shipped file (load_theta0), an
+    array is used as is after a shape check. Returns (theta0 (size,) float32, info)."""
+    if isinstance(theta0, str):
+        if theta0 != "pretrained":
+            raise ValueError(f"{task}: theta0 must be 'pretrained' or an array, got {theta0!r}")
+        return load_theta0(task, size)
+    arr = np.asarray(theta0, np.float32)
+    if arr.shape != (size,):
+        raise ValueError(f"{task}: theta0 has shape {arr.shape}, the policy needs ({size},)")
+    return arr, {"source": "explicit array"}
