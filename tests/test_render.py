@@ -273,3 +273,27 @@ def test_png_roundtrip(tmp_path):
     expect = (np.clip(img, 0, 1) * 255 + 0.5).astype(np.uint8).repeat(2, 0).repeat(2, 1)
     np.testing.assert_array_equal(raw[:, 1:].reshape(10, 14, 3), expect)
     assert encode_png(np.zeros((3, 4), np.uint8))[25] == 0  # grey colour type
+
+
+def test_isolated_custom_vjp_matches_plain_gradient():
+    """`isolated` (cond boundary, recompute-in-backward VJP) has fn's value and gradient, with
+    boolean / integer arguments passed through (float0 cotangents)."""
+    from envs.render.trace import isolated
+
+    def fn(scene, x, mask):
+        d = scene_distance(scene.objects, (x, x * 0.5, x * 0.1), 100.0)
+        return jnp.where(mask, d, 0.0) ** 2, jnp.sum(d)
+    scene = small_scene()
+    x = jnp.linspace(-1.0, 7.0, 11, dtype=jnp.float32)
+    mask = x > 0.0
+
+    def loss(f, scene, x):
+        a, b = f(scene, x, mask)
+        return jnp.sum(a * jnp.cos(x)) + 0.3 * b
+    ref = jax.grad(lambda s, x: loss(fn, s, x), argnums=(0, 1))(scene, x)
+    got = jax.jit(jax.grad(lambda s, x: loss(lambda *a: isolated(fn, *a), s, x),
+                           argnums=(0, 1)))(scene, x)
+    for r, g in zip(jax.tree_util.tree_leaves(ref), jax.tree_util.tree_leaves(got)):
+        np.testing.assert_allclose(g, r, rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(isolated(fn, scene, x, mask)[0], fn(scene, x, mask)[0], atol=0)
+

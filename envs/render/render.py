@@ -15,7 +15,7 @@ from envs.render.camera import Camera, camera_rays
 from envs.render.config import RenderConfig
 from envs.render.sdf import Scene, plane_color, scene_color, scene_distance
 from envs.render.shade import lambert, normals, soft_shadow
-from envs.render.trace import (along, isolated, march, ray_plane, refine_hit, slab_entry,
+from envs.render.trace import (along, hit_slope, isolated, march, ray_plane, slab_entry,
                                slab_exit)
 
 Array = jax.Array
@@ -62,9 +62,14 @@ def trace(scene: Scene, camera: Camera, cfg: RenderConfig) -> Hits:
     t_near = jnp.minimum(jnp.maximum(slab_entry(o_c[2], d_c[2], cfg.scene_top), cfg.t_min), t_far)
     t0 = march(dist_march, o_c, d_c, t_near, t_far, cfg.march_steps)
     on_object = dist_c(along(o_c, d_c, t0)) < cfg.hit_tol
-    t_obj = isolated(lambda sc, o, d, t, hit: refine_hit(
-        _distance_fn(sc, cfg), _distance_fn(jax.lax.stop_gradient(sc), cfg), o, d, t, hit,
-        cfg.grazing_cos, cfg.normal_eps), scene, origin, dirs, t0, on_object)
+    # the implicit correction (trace.refine_hit), split so that the backward pass recomputes one
+    # scene evaluation (f at the hit) and not the slope's two (they carry no gradient)
+    slope = isolated(lambda sc, o, d, t: hit_slope(_distance_fn(sc, cfg), o, d, t,
+                                                   cfg.grazing_cos, cfg.normal_eps),
+                     s_c, o_c, d_c, t0)
+    f_hit = isolated(lambda sc, o, d, t: _distance_fn(sc, cfg)(along(o, d, t)),
+                     scene, origin, dirs, t0)
+    t_obj = t0 - jnp.where(on_object, f_hit, 0.0) / slope
     on_ground = ~on_object & (t_ground < cfg.max_dist)
     t = jnp.where(on_object, t_obj, jnp.where(on_ground, t_ground, cfg.max_dist))
     return Hits(t, on_object, on_ground, origin, dirs, forward)

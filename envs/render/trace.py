@@ -6,10 +6,12 @@ stop_gradient, then t* = t - f(o + t d) / (grad f . d) carries the exact implici
 
 from __future__ import annotations
 
+import functools
 from typing import Callable
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from envs.render.sdf import Plane, Vec3
 
@@ -68,12 +70,80 @@ def refine_hit(dist: DistanceFn, dist_const: DistanceFn, origin, dirs: Vec3, t0:
     -grazing_cos so grazing rays get a finite (there: smaller than exact) gradient."""
     const = jax.lax.stop_gradient
     t0 = const(t0)
-    o_c, d_c = const(origin), tuple(const(d) for d in dirs)
-    offs = jnp.asarray([eps, -eps], t0.dtype).reshape((2,) + (1,) * t0.ndim)
-    f2 = dist_const(along(o_c, d_c, t0[None] + offs))
-    slope = jnp.minimum((f2[0] - f2[1]) / (2.0 * eps), -grazing_cos)
+    slope = hit_slope(dist_const, const(origin), tuple(const(d) for d in dirs), t0,
+                      grazing_cos, eps)
     f = dist(along(origin, dirs, t0))
     return t0 - jnp.where(hit, f, 0.0) / slope
+
+
+def hit_slope(dist_const: DistanceFn, origin, dirs: Vec3, t0: Array, grazing_cos: float,
+              eps: float) -> Array:
+    """min(grad f . d, -grazing_cos) at o + t0 d by a central difference (no gradient)."""
+    offs = jnp.asarray([eps, -eps], t0.dtype).reshape((2,) + (1,) * t0.ndim)
+    f2 = dist_const(along(origin, dirs, t0[None] + offs))
+    return jnp.minimum((f2[0] - f2[1]) / (2.0 * eps), -grazing_cos)
+
+
+def _cond(fn: Callable, *args, shapes=None):
+    """fn(*args) inside an always-taken lax.cond on a data-dependent predicate (x == x); the other
+    branch (a NaN probe) returns NaNs of fn's output shapes instead of a second copy of fn."""
+    leaf = jax.tree_util.tree_leaves(args)[0]
+    probe = jnp.ravel(leaf)[0]
+    if shapes is None:  # trace fn once; the taken branch replays its jaxpr
+        closed, shapes = jax.make_jaxpr(fn, return_shape=True)(*args)
+        out_tree = jax.tree_util.tree_structure(shapes)
+
+        def fn(*a):
+            flat = jax.core.eval_jaxpr(closed.jaxpr, closed.consts, *jax.tree_util.tree_leaves(a))
+            return jax.tree_util.tree_unflatten(out_tree, flat)
+
+    def nan(*_):
+        return jax.tree_util.tree_map(
+            lambda s: jnp.full(s.shape, jnp.nan, s.dtype) if jnp.issubdtype(s.dtype, jnp.inexact)
+            else jnp.zeros(s.shape, s.dtype), shapes)
+    return jax.lax.cond(probe == probe, fn, nan, *args)
+
+
+def _is_float(x) -> bool:
+    return jnp.issubdtype(jnp.result_type(x), jnp.inexact)
+
+
+@functools.partial(jax.custom_vjp, nondiff_argnums=(0,))
+def _isolated(fn: Callable, *args):
+    return _cond(fn, *args)
+
+
+def _isolated_fwd(fn: Callable, *args):
+    return _cond(fn, *args), args
+
+
+def _isolated_bwd(fn: Callable, args, ct):
+    """Recompute fn and pull `ct` back through it, inside its own always-taken cond; cotangents
+    only for float leaves (float0 zeros for masks / integers, built outside the cond)."""
+    leaves, treedef = jax.tree_util.tree_flatten(args)
+    is_f = [_is_float(x) for x in leaves]
+    fl = [x for x, f in zip(leaves, is_f) if f]
+
+    def back(fl, ct):
+        def call(*fl_args):
+            it2 = iter(fl_args)
+            full = [next(it2) if f else x for x, f in zip(leaves, is_f)]
+            return fn(*jax.tree_util.tree_unflatten(treedef, full))
+        _, vjp = jax.vjp(call, *fl)
+        # materialise the recomputed residuals before the backward ops use them: otherwise XLA
+        # fuses (copies) the whole-scene forward chain into every backward consumer
+        res, tree = jax.tree_util.tree_flatten(vjp)
+        vjp = jax.tree_util.tree_unflatten(tree, jax.lax.optimization_barrier(res))
+        return vjp(ct)
+
+    shapes = tuple(jax.ShapeDtypeStruct(jnp.shape(x), jnp.result_type(x)) for x in fl)
+    g = iter(_cond(back, fl, ct, shapes=shapes))
+    out = [next(g) if f else np.zeros(np.shape(x), jax.dtypes.float0)
+           for x, f in zip(leaves, is_f)]
+    return tuple(jax.tree_util.tree_unflatten(treedef, out))
+
+
+_isolated.defvjp(_isolated_fwd, _isolated_bwd)
 
 
 def isolated(fn: Callable, *args):
@@ -81,8 +151,13 @@ def isolated(fn: Callable, *args):
 
     Why: XLA's CPU fusion otherwise copies a whole-scene distance chain into every consumer (7x
     longer compiles) and fuses multi-output loop bodies badly (the prototype: shadow loop 3.5x
-    slower).  The predicate is data-dependent (x == x) so it is not folded away; both branches
-    are `fn`, so the value is fn(*args) even for NaN inputs."""
-    leaf = jax.tree_util.tree_leaves(args)[0]
-    probe = jnp.ravel(leaf)[0]
-    return jax.lax.cond(probe == probe, fn, fn, *args)
+    slower).  The predicate is data-dependent (x == x) so it is not folded away; fn is traced
+    once and only the taken branch holds it (the other returns NaNs, for a NaN probe element,
+    whose fn value is NaN in the renderer's uses anyway): one copy of fn in the HLO, not two.
+
+    Reverse mode: a custom VJP keeps only the inputs and recomputes fn in the backward pass,
+    again inside one cond.  Linearising the cond itself (JAX's rule) traced and partially
+    evaluated both branches, carried the residuals of both out of it (zero-filled for the branch
+    not taken) and emitted a second two-branch cond for the transpose: most of the gradient's
+    trace time and a large share of its HLO.  Same values, same gradients."""
+    return _isolated(fn, *args)
