@@ -10,6 +10,8 @@ from __future__ import annotations
 import contextlib
 import functools
 import secrets
+import signal
+import threading
 import time
 from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass
@@ -273,6 +275,7 @@ def run_experiment(config: ExperimentConfig, run_id: str | None = None, console=
                     tracker.log_metrics({k: v for k, v in row.items() if k != "round"}, step=row["round"])
 
         with contextlib.ExitStack() as stack:
+            interrupted = stack.enter_context(interrupt_guard())
             display = stack.enter_context(RoundDisplay(
                 config.rounds, f"{config.task}/{config.method}", enabled=config.output.progress,
                 console=console, first_round=first_round))
@@ -332,6 +335,8 @@ def run_experiment(config: ExperimentConfig, run_id: str | None = None, console=
             pending = submit_repair(first_round) if method.repair and first_round <= config.rounds else None
             unfinished = None  # (round, snapshot, metrics, evaluation future) awaiting finish
             for i in range(first_round, config.rounds + 1):
+                if interrupted.is_set():
+                    raise KeyboardInterrupt
                 tau, repair_noise, predict_noise = schedule_of(i)
                 m: dict[str, float] = {"tau": tau, "repair/noise": float(repair_noise),
                                        "predict/noise": float(predict_noise)}
@@ -362,6 +367,8 @@ def run_experiment(config: ExperimentConfig, run_id: str | None = None, console=
                               evaluation or evaluations.submit(evaluate, i, thetas, phis, best))
             if unfinished is not None:
                 finish(*unfinished)
+            if interrupted.is_set():
+                raise KeyboardInterrupt
 
         timing = {"setup_seconds": loop_start - wall_start,
                   "round_loop_seconds": time.perf_counter() - loop_start,
@@ -397,6 +404,28 @@ def run_experiment(config: ExperimentConfig, run_id: str | None = None, console=
     finally:
         executor.close()
         tracker.end(status)
+
+
+@contextlib.contextmanager
+def interrupt_guard():
+    """Ctrl-C during the round loop: the usual KeyboardInterrupt at once, and the event set so
+    the loop raises again at its next round boundary, in case a library call swallowed the first
+    one (a run must never ignore Ctrl-C). A no-op off the main thread or under a custom handler."""
+    event = threading.Event()
+    previous = signal.getsignal(signal.SIGINT)
+    if threading.current_thread() is not threading.main_thread() or previous is not signal.default_int_handler:
+        yield event
+        return
+
+    def handler(signum, frame):
+        event.set()
+        raise KeyboardInterrupt
+
+    signal.signal(signal.SIGINT, handler)
+    try:
+        yield event
+    finally:
+        signal.signal(signal.SIGINT, previous)
 
 
 class Interrupted(KeyboardInterrupt):
