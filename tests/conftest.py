@@ -25,6 +25,18 @@ from pipeline.runtime import configure_jax  # noqa: E402
 configure_jax(os.environ.get("RADIUM_JAX_CACHE_DIR") or ROOT / ".jax_cache")
 
 
+def pytest_collection_modifyitems(config, items):
+    """`make test` runs two pytest-xdist workers (`--dist loadgroup`): the suite is compile-bound
+    and one XLA compile keeps one core busy. Each module stays on one worker (its module fixtures
+    are built once), and every module that uses the session's Ray runs on the same worker, first
+    (the longest group, so it does not end last; one Ray cluster, not one per worker)."""
+    ray_modules = {item.module.__name__ for item in items if "ray_cluster" in item.fixturenames}
+    for item in items:
+        module = item.module.__name__
+        item.add_marker(pytest.mark.xdist_group("ray" if module in ray_modules else module))
+    items.sort(key=lambda item: item.module.__name__ not in ray_modules)  # stable: order kept
+
+
 @pytest.fixture
 def isolated_project(tmp_path, monkeypatch):
     """A throw-away project folder: runs/ and mlflow.db land in tmp_path."""

@@ -17,6 +17,7 @@ import threading
 import time
 from pathlib import Path
 
+import jax
 import numpy as np
 import psutil
 import pytest
@@ -133,10 +134,21 @@ def test_simulator_error_in_actor_ends_the_run(ray_cluster, project):
 def _start_driver(project: Path, run_root: Path, *args: str) -> subprocess.Popen:
     """`python -m pipeline experiment power14 ...` in a child process on the session's Ray."""
     env = {**os.environ, "RADIUM_PROJECT_DIR": str(project), "RADIUM_TASK_MODULES": str(PLUGIN),
-           "RAY_ADDRESS": ray.get_runtime_context().gcs_address}
-    return subprocess.Popen([sys.executable, "-m", "pipeline", "experiment", "power14", *FAULT,
-                             *args], cwd=ROOT, env=env, stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True)
+           "RAY_ADDRESS": ray.get_runtime_context().gcs_address,
+           # the session's compilation cache, not one in the throw-away project folder: the
+           # driver and its actors load the kernels that earlier tests compiled
+           "RADIUM_JAX_CACHE_DIR": jax.config.jax_compilation_cache_dir}
+    # A shell starts background jobs with SIGINT ignored, and an ignored signal stays ignored
+    # across exec: the driver would never see Ctrl-C when the suite itself runs in the background
+    # (`make test &`, some CI runners). A handled signal is reset to the default at exec, so the
+    # child starts with Python's usual KeyboardInterrupt handler.
+    previous = signal.signal(signal.SIGINT, signal.default_int_handler)
+    try:
+        return subprocess.Popen([sys.executable, "-m", "pipeline", "experiment", "power14", *FAULT,
+                                 *args], cwd=ROOT, env=env, stdout=subprocess.PIPE,
+                                stderr=subprocess.PIPE, text=True)
+    finally:
+        signal.signal(signal.SIGINT, previous)
 
 
 def _only_run_dir(root: Path):
