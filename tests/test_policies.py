@@ -44,6 +44,30 @@ def test_conv_matches_direct_sum():
     np.testing.assert_allclose(y[1, 1], direct, rtol=1e-5)
 
 
+@pytest.mark.parametrize("stride,shape", [(1, (9, 8, 3)), (2, (11, 10, 2))])
+def test_conv_gradient_by_patches_equals_xlas(stride, shape):
+    """conv2d's custom reverse pass (a patch matrix product) against XLA's own conv gradient,
+    batched and inside a scan as the tasks use it."""
+    from envs.policies.nets import _conv_by_xla
+
+    x = jax.random.normal(jax.random.PRNGKey(5), (3,) + shape)
+    w = jax.random.normal(jax.random.PRNGKey(6), (3, 3, shape[2], 4))
+    probe = jax.random.normal(jax.random.PRNGKey(7), (3,) + conv2d(x[0], w, 0.0, stride).shape)
+
+    def loss(conv):
+        def f(x, w):
+            def step(acc, xp):
+                return acc + jnp.sum(jnp.tanh(conv(xp[0], w)) * xp[1]), None
+            return jax.lax.scan(step, 0.0, (x, probe))[0]
+        return jax.jit(jax.value_and_grad(f, argnums=(0, 1)))(x, w)
+
+    ours = loss(lambda a, b: conv2d(a, b, jnp.zeros(4), stride))
+    xla = loss(lambda a, b: _conv_by_xla(a, b, stride))
+    np.testing.assert_allclose(ours[0], xla[0], rtol=1e-5)
+    for g, want in zip(ours[1], xla[1]):
+        np.testing.assert_allclose(g, want, rtol=1e-4, atol=1e-5)
+
+
 def test_conv_transpose_size_rule_and_adjoint():
     # PyTorch: out = (in - 1) s + k + output_padding; conv_transpose is the adjoint of conv
     x = jax.random.normal(jax.random.PRNGKey(2), (3, 3, 2))

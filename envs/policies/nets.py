@@ -8,6 +8,7 @@ Sizes reproduce the reference's: driving actor 53,123, drone 83,619, affordance 
 from __future__ import annotations
 
 import dataclasses
+import functools
 from typing import Callable, Sequence
 
 import jax
@@ -37,8 +38,43 @@ class Network:
 
 def conv2d(x: Array, w: Array, b: Array, stride: int = 1) -> Array:
     """x: (H, W, Cin), w: (k, k, Cin, Cout), b: (Cout,) -> VALID convolution (H', W', Cout)."""
-    y = jax.lax.conv_general_dilated(x[None], w, (stride, stride), "VALID", dimension_numbers=_DIMS)
-    return y[0] + b
+    return _conv_valid(x, w, stride) + b
+
+
+def _conv_by_xla(x: Array, w: Array, stride: int) -> Array:
+    return jax.lax.conv_general_dilated(x[None], w, (stride, stride), "VALID",
+                                        dimension_numbers=_DIMS)[0]
+
+
+def _conv_by_patches(x: Array, w: Array, stride: int) -> Array:
+    """The same convolution as one matrix product: (H', W', k*k*Cin) patches @ (k*k*Cin, Cout)."""
+    k, cin = w.shape[0], w.shape[2]
+    ho, wo = _conv_out(x.shape[0], k, stride), _conv_out(x.shape[1], k, stride)
+    cols = [x[di:di + stride * (ho - 1) + 1:stride, dj:dj + stride * (wo - 1) + 1:stride, :]
+            for di in range(k) for dj in range(k)]  # patch index (di * k + dj) * Cin + c: HWIO's
+    return jnp.concatenate(cols, axis=-1) @ w.reshape(k * k * cin, -1)
+
+
+@functools.partial(jax.custom_vjp, nondiff_argnums=(2,))
+def _conv_valid(x: Array, w: Array, stride: int) -> Array:
+    """XLA's convolution forward; its reverse pass through the patch matrix product instead.
+
+    Why: XLA:CPU's transposed convolutions (the gradients of a conv) are slow inside a scan. For
+    the highway CNN over a 60-step scan, value_and_grad took 2.0 s with them and 0.19 s this way
+    (forward 0.048 s either way, all patches: 0.066 s; gradients equal to 1e-9)."""
+    return _conv_by_xla(x, w, stride)
+
+
+def _conv_valid_fwd(x, w, stride):
+    return _conv_by_xla(x, w, stride), (x, w)
+
+
+def _conv_valid_bwd(stride, residuals, cotangent):
+    x, w = residuals
+    return jax.vjp(lambda a, b: _conv_by_patches(a, b, stride), x, w)[1](cotangent)
+
+
+_conv_valid.defvjp(_conv_valid_fwd, _conv_valid_bwd)
 
 
 def conv_transpose2d(x: Array, w: Array, b: Array, stride: int, output_padding: int = 0) -> Array:
