@@ -25,16 +25,32 @@ from pipeline.runtime import configure_jax  # noqa: E402
 configure_jax(os.environ.get("RADIUM_JAX_CACHE_DIR") or ROOT / ".jax_cache")
 
 
+# Ray modules that get a worker (and a local Ray) of their own; the other Ray modules share one
+SEPARATE_RAY_MODULES = ("test_faults",)
+
+
 def pytest_collection_modifyitems(config, items):
-    """`make test` runs two pytest-xdist workers (`--dist loadgroup`): the suite is compile-bound
-    and one XLA compile keeps one core busy. Each module stays on one worker (its module fixtures
-    are built once), and every module that uses the session's Ray runs on the same worker, first
-    (the longest group, so it does not end last; one Ray cluster, not one per worker)."""
+    """`make test` runs two pytest-xdist workers (`--dist loadgroup --no-loadscope-reorder`): the
+    suite is compile-bound and one XLA compile keeps one core busy. Each module stays on one worker
+    (its module fixtures are built once). The Ray modules are the longest part: the fault tests
+    form one group and the other Ray modules another, scheduled first so that each worker starts
+    with one of them (each worker starts its own local Ray; the fault tests look only at their
+    own cluster's processes); the other modules follow in file order, to whichever worker is free."""
     ray_modules = {item.module.__name__ for item in items if "ray_cluster" in item.fixturenames}
+
+    def group(module: str) -> str:
+        if module in SEPARATE_RAY_MODULES and module in ray_modules:
+            return f"ray-{module}"
+        return "ray" if module in ray_modules else module
+
     for item in items:
-        module = item.module.__name__
-        item.add_marker(pytest.mark.xdist_group("ray" if module in ray_modules else module))
-    items.sort(key=lambda item: item.module.__name__ not in ray_modules)  # stable: order kept
+        item.add_marker(pytest.mark.xdist_group(group(item.module.__name__)))
+
+    def rank(item) -> int:
+        g = group(item.module.__name__)
+        return 0 if g.startswith("ray-") else 1 if g == "ray" else 2
+
+    items.sort(key=rank)  # stable: file order within each rank
 
 
 @pytest.fixture

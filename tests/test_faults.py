@@ -75,11 +75,18 @@ def _wait_for_round(find_run_dir, at_least: int, timeout: float = 240.0) -> Path
 
 
 def _chain_actor_processes() -> list[psutil.Process]:
+    """This session's chain actors: `ray::ChainActor` processes whose parent is this cluster's
+    raylet (its command line names the session folder; another test worker has its own Ray)."""
+    session = ray._private.worker._global_node.get_session_dir_path()
     out = []
     for proc in psutil.process_iter(["cmdline"]):
         cmdline = " ".join(proc.info["cmdline"] or [])
         if cmdline.startswith("ray::ChainActor"):
-            out.append(proc)
+            try:
+                if any(session in part for part in proc.parent().cmdline()):
+                    out.append(proc)
+            except (psutil.Error, AttributeError):  # gone meanwhile, or orphaned
+                pass
     return out
 
 
@@ -210,7 +217,10 @@ def test_ctrl_c_stops_actors_and_leaves_a_resumable_run(ray_cluster, tmp_path, m
     assert run.info.status == "KILLED"
 
     monkeypatch.setenv("RADIUM_PROJECT_DIR", str(tmp_path))
-    result = resume_experiment(run_dir.name, task="power14_slow")  # on Ray: its kernels are cached
+    # the run goes on where it stopped, here in-process (the executor may change on resume; the
+    # driver-kill test resumes on Ray): the result is the uninterrupted run's
+    result = resume_experiment(run_dir.name, ["executor=local"], task="power14_slow")
+    assert result.summary["executor"] == "local" and result.summary["resumed_from_round"] >= 2
     assert_same_run(result, reference)
 
 

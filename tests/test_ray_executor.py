@@ -2,7 +2,7 @@
 
 Each chain's keys come from its global index and its arithmetic is the same in every layout, but
 XLA may vectorise the batched power-flow kernel differently for another number of chains per
-call (a block of 1 or 2 against LocalExecutor's 4), which can change float32 rounding in the
+call (a block of 1, 2 or 3 against LocalExecutor's 2 or 5), which can change float32 rounding in the
 last bits; results are therefore compared to rtol=1e-5 (about 100 float32 ulps), atol=1e-6.
 MH acceptance rates get atol=1e-4: they are exp of a difference of two log-densities of size
 ~1e3, whose float32 rounding (~6e-5 each) passes straight into the rate.
@@ -23,7 +23,6 @@ ray = pytest.importorskip("ray")
 
 from pipeline.ray_executor import actor_num_cpus, chain_blocks  # noqa: E402
 
-# test_experiment's steps and test-set size: the 4-chain local run reuses its compiled kernels
 SMALL = ["executor=local", "rounds=3", "steps_per_round=3", "quench_rounds=1", "evaluation.test_set_size=64",
          "tracking.enabled=false", "output.progress=false"]
 RTOL, ATOL = 1e-5, 1e-6
@@ -42,7 +41,7 @@ def project(tmp_path_factory):
 @pytest.fixture(scope="module")
 def local_runs(project):
     """executor=local reference runs, by chain count."""
-    return {n: run_experiment(load_config("power14", SMALL + [f"chains={n}"])) for n in (2, 4)}
+    return {n: run_experiment(load_config("power14", SMALL + [f"chains={n}"])) for n in (2, 5)}
 
 
 def _numbers(tree, prefix=""):
@@ -72,55 +71,32 @@ def assert_same_run(got, want):
                                        rtol=RTOL, atol=atol, err_msg=column)
 
 
-@pytest.mark.parametrize("chains,chains_per_actor", [(4, "auto"), (2, 1)])
-def test_ray_matches_local(ray_cluster, local_runs, chains, chains_per_actor):
+@pytest.mark.parametrize("chains,chains_per_actor,blocks", [
+    (5, "auto", 2),  # 2 CPUs: blocks [0, 3) + [3, 5) per population, uneven
+    (2, 1, 2),       # the design card's one chain per actor
+])
+def test_ray_matches_local(ray_cluster, local_runs, chains, chains_per_actor, blocks):
     config = load_config("power14", SMALL + [f"chains={chains}", "executor=ray",
                                              f"ray.chains_per_actor={chains_per_actor}"])
     result = run_experiment(config)
     assert result.summary["executor"] == "ray"
     assert json.loads((result.run_dir / "summary.json").read_text())["config"]["ray"] == {
         "address": None, "chains_per_actor": chains_per_actor, "max_restarts": 3, "pin_cpus": False}
+    startup = result.summary["timing"]["executor_startup"]
+    assert startup["actors"] == 2 * blocks and startup["actor_num_cpus"] == 2 / (2 * blocks)
+    assert startup["ready_seconds"] > 0 and startup["max_first_call_seconds"] > 0
+    rounds = pd.read_csv(result.run_dir / "rounds.csv")
+    for population in ("repair", "predict"):  # per-round timings, logged as metrics too
+        assert (rounds[f"time/{population}_compute_seconds"] > 0).all()
+        assert (rounds[f"time/{population}_overhead_seconds"] >= 0).all()
     assert_same_run(result, local_runs[chains])
     assert ray.is_initialized()  # the session's cluster is not the executor's to shut down
-
-
-def test_executor_layout_and_startup(ray_cluster, local_runs):
-    """Uneven blocks [0, 3) + [3, 4); one advance per population equals LocalExecutor's."""
-    from envs import make_task
-    from pipeline.coordinator import round_settings
-    from pipeline.executor import LocalExecutor, make_executor
-    from radium_core.methods import get_method
-
-    config = load_config("power14", SMALL + ["chains=4", "executor=ray", "ray.chains_per_actor=3"])
-    task, method = make_task("power14"), get_method("r1")
-    rng = np.random.default_rng(0)
-    thetas = local_runs[4].final_theta[None] + 1e-3 * rng.standard_normal((4, 32)).astype(np.float32)
-    phis = local_runs[4].final_phis
-    executor = make_executor("ray", task, method, round_settings(config), 0, ray_config=config.ray)
-    local = LocalExecutor(task, method, round_settings(config), 0)
-    try:
-        executor.set_populations(thetas, phis)
-        local.set_populations(thetas, phis)
-        assert executor.layout == {"repair": [(0, 3), (3, 4)], "predict": [(0, 3), (3, 4)]}
-        assert executor.startup["actors"] == 4 and executor.startup["actor_num_cpus"] == 0.5
-        assert executor.startup["ready_seconds"] > 0
-        for population, others in (("repair", phis), ("predict", thetas)):
-            got = executor.advance(population, 2, 0.5, True, others)
-            want = local.advance(population, 2, 0.5, True, others)
-            for field in ("positions", "logdensity", "acceptance_rate", "nan_count", "grad_norm"):
-                atol = ACCEPTANCE_ATOL if field == "acceptance_rate" else ATOL
-                np.testing.assert_allclose(getattr(got, field), getattr(want, field),
-                                           rtol=RTOL, atol=atol, err_msg=f"{population} {field}")
-            assert got.compute_seconds > 0 and got.overhead_seconds >= 0
-    finally:
-        executor.close()
-        local.close()
-    assert ray.is_initialized()
 
 
 def test_chain_blocks_rule():
     assert chain_blocks(4, 1, 2) == [(0, 1), (1, 2), (2, 3), (3, 4)]
     assert chain_blocks(5, 2, 2) == [(0, 2), (2, 4), (4, 5)]
+    assert chain_blocks(5, "auto", 2) == [(0, 3), (3, 5)]  # test_ray_matches_local's uneven blocks
     assert chain_blocks(10, "auto", 2) == [(0, 5), (5, 10)]  # 2 cores: 2 actors per population
     assert chain_blocks(10, "auto", 4) == [(0, 3), (3, 6), (6, 8), (8, 10)]
     assert chain_blocks(10, "auto", 16) == [(i, i + 1) for i in range(10)]  # a CPU per chain
