@@ -7,9 +7,9 @@
 # failure_level. The prediction script uses L 10 for MALA / RMH (spec 2); the repair run's 1.0 here.
 # Tempering: research AV schedule 1 - exp(-20 (t + 0.1)), t = i / N; ours has no offset:
 # tau_i = 1 - exp(-20 i / N) (alpha 20).
-# Cost: one rollout is ~0.47 s forward / a few s with its gradient on the loaded 2-core machine
-# (see the task report); a round costs 2 x 5 chains x 10 steps gradient rollouts; a 1000-sample
-# test evaluation costs 1000 forward rollouts (~8 min here), hence test_every 5 (rounds 5, 10).
+# Cost (`make bench`, idle 2-core machine): one rollout 0.28 s forward / 1.35 s with its gradient
+# (0.76 s per rollout with two workers); a round costs 2 x 5 chains x 10 steps gradient rollouts; a
+# 1000-sample test evaluation costs 1000 forward rollouts (~5 min), hence test_every 5 (rounds 5, 10).
 # Override: `make experiment TASK=highway ARGS="rounds=2 evaluation.test_set_size=50"`.
 task: highway
 method: r1            # r1 | r0 | gd_a | gd_r | l2c (| ula)

@@ -8,9 +8,9 @@
 # table repeats the non-vision rows, so the run script decides. J* = 11.0 is the failure_level.
 # Tempering: the research AV schedule is 1 - exp(-20 (t + 0.1)), t = i / N; ours has no offset:
 # tau_i = 1 - exp(-20 i / N) (alpha 20; 0.74 after round 1 of 15, ~1 from round 4).
-# Cost (2-core machine under load 6-11): one rollout ~1.1 s forward / ~33 s with its gradient
-# (compile ~40 s / ~8 min); a round = 2 x 5 chains x 10 steps gradient rollouts (~100 x 33 s);
-# a 1000-sample test evaluation = 1000 forward rollouts (~20-30 min), hence test_every 5.
+# Cost (`make bench`, idle 2-core machine): one rollout 0.58 s forward / 3.0 s with its gradient
+# (compile ~12 s / ~110 s); a round = 2 x 5 chains x 10 steps gradient rollouts (~100 x 3 s);
+# a 1000-sample test evaluation = 1000 forward rollouts (~10 min), hence test_every 5.
 # Override: `make experiment TASK=intersection ARGS="rounds=2 evaluation.test_set_size=50"`.
 task: intersection
 method: r1            # r1 | r0 | gd_a | gd_r | l2c (| ula)
