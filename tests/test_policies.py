@@ -145,3 +145,26 @@ def test_weights_file_round_trip_and_errors(tmp_path):
     finally:
         w.WEIGHTS_DIR = old
     assert path.is_file()
+
+
+def test_behaviour_cloning_recovers_a_linear_expert():
+    """fit_actions on labels of a known linear policy: Adam drives the scaled MSE to ~0 and the
+    weights to the expert's; every epoch uses full minibatches only (10 of 8 -> 1 step)."""
+    import optax
+
+    from envs.policies.behaviour_cloning import fit_actions
+
+    x = jax.random.normal(jax.random.PRNGKey(8), (256, 3))
+    w_true = jnp.asarray([[1.0, -0.5], [0.3, 0.2], [-2.0, 0.05]])
+    y = x @ w_true
+    opt = optax.adam(0.05)
+    w0 = jnp.zeros((3, 2))
+    keys = [jax.random.PRNGKey(100 + e) for e in range(60)]
+    w, _, losses = fit_actions(lambda w, xs: xs @ w, w0, opt, opt.init(w0), (x, y), (2.0, 0.1),
+                               keys, batch=32)
+    assert len(losses) == 60 and all(len(e) == 8 for e in losses)
+    assert np.mean(losses[-1]) < 1e-4 < np.mean(losses[0])
+    np.testing.assert_allclose(w, w_true, atol=5e-3)
+    _, _, short = fit_actions(lambda w, xs: xs @ w, w0, opt, opt.init(w0), (x[:10], y[:10]),
+                              (2.0, 0.1), keys[:1], batch=8)
+    assert [len(e) for e in short] == [1]

@@ -17,6 +17,7 @@ import optax
 
 from envs.highway import policy as pol
 from envs.highway.task import make_highway_task
+from envs.policies.behaviour_cloning import fit_actions
 from envs.vehicles import clip_action
 
 
@@ -213,28 +214,13 @@ def collect_episode(cfg, act, theta, phi, key, beta, privileged: bool = True,
 
 def _bc_fit(net, theta, opt, state, data, key, epochs: int, batch: int = 64):
     """Adam on the MSE of normalised actions (a / 2, delta / 0.1) over `data` (imgs, v, labels)."""
-    imgs, speeds, labels = data
-    norm = jnp.asarray([2.0, 0.1])
+    def predict(th, x, v):
+        return jax.vmap(lambda im, sp: pol.highway_action(net, th, im, sp))(x, v)
 
-    def loss_fn(th, x, v, y):
-        pred = jax.vmap(lambda im, sp: pol.highway_action(net, th, im, sp))(x, v)
-        return jnp.mean(((pred - y) / norm) ** 2)
-
-    @jax.jit
-    def update(th, st, x, v, y):
-        loss, g = jax.value_and_grad(loss_fn)(th, x, v, y)
-        upd, st = opt.update(g, st, th)
-        return optax.apply_updates(th, upd), st, loss
-
-    n = imgs.shape[0]
+    theta, state, per_epoch = fit_actions(predict, theta, opt, state, data, (2.0, 0.1),
+                                          [jax.random.fold_in(key, e) for e in range(epochs)], batch)
     loss = np.nan
-    for e in range(epochs):
-        perm = np.asarray(jax.random.permutation(jax.random.fold_in(key, e), n))
-        losses = []
-        for i in range(0, n - batch + 1, batch):
-            j = perm[i:i + batch]
-            theta, state, l = update(theta, state, imgs[j], speeds[j], labels[j])
-            losses.append(float(l))
+    for e, losses in enumerate(per_epoch):
         loss = float(np.mean(losses))
         print(f"  bc epoch {e} loss {loss:.4f}", flush=True)
     return theta, state, loss

@@ -15,6 +15,7 @@ import numpy as np
 import optax
 
 from envs.intersection import task as itask
+from envs.policies.behaviour_cloning import fit_actions
 from envs.render import RenderConfig
 from envs.render.objects import CAR_LENGTH, CAR_WIDTH
 from envs.vehicles import bicycle_step
@@ -115,30 +116,18 @@ def _episodes(c, cfg, net, candidates, theta, phis: Array, key, noise: Array, mi
 
 def _train(net, theta, data, key, epochs: int, batch: int, lr: float):
     """Adam on the normalised MSE between net(image, v / 10) and the expert labels (active steps)."""
-    images, speeds, labels = data
-    n = images.shape[0]
     opt = optax.adam(lr)
-    state = opt.init(theta)
-    scale = jnp.asarray(ACTION_SCALE)
-
-    def loss_fn(th, img, v, y):
-        pred = jax.vmap(net.apply, in_axes=(None, 0, 0))(th, img, v / itask.SPEED_SCALE)
-        return jnp.mean(((pred - y) / scale) ** 2)
-
-    @jax.jit
-    def step(th, st, img, v, y):
-        loss, g = jax.value_and_grad(loss_fn)(th, img, v, y)
-        upd, st = opt.update(g, st, th)
-        return optax.apply_updates(th, upd), st, loss
-
-    losses = []
+    epoch_keys = []
     for _ in range(epochs):
         key, k = jax.random.split(key)
-        perm = np.asarray(jax.random.permutation(k, n))
-        for i in range(0, n - batch + 1, batch):
-            idx = perm[i:i + batch]
-            theta, state, loss = step(theta, state, images[idx], speeds[idx], labels[idx])
-            losses.append(float(loss))
+        epoch_keys.append(k)
+
+    def predict(th, img, v):
+        return jax.vmap(net.apply, in_axes=(None, 0, 0))(th, img, v / itask.SPEED_SCALE)
+
+    theta, _, per_epoch = fit_actions(predict, theta, opt, opt.init(theta), data, ACTION_SCALE,
+                                      epoch_keys, batch)
+    losses = [loss for epoch in per_epoch for loss in epoch]
     return theta, float(np.mean(losses[-max(1, len(losses) // 10):])), len(losses)
 
 
