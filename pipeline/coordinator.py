@@ -111,6 +111,9 @@ class PolicyEvaluator:
             "costs": (_policy_costs_fn(task.name),
                       (np.zeros(task.theta_dim, np.float32),
                        np.zeros((num_failures + num_test, task.phi_dim), np.float32))),
+            "failure_costs": (_policy_costs_fn(task.name),
+                              (np.zeros(task.theta_dim, np.float32),
+                               np.zeros((num_failures, task.phi_dim), np.float32))),
             "failure_stats": (stats, (np.zeros(num_failures, np.float32), self.failure_level)),
             "test_stats": (stats, (np.zeros(num_test, np.float32), self.failure_level))})
 
@@ -130,6 +133,12 @@ class PolicyEvaluator:
         all_phis = np.concatenate([np.asarray(phis, np.float32), np.asarray(test_phis, np.float32)])
         costs = np.asarray(self._fn("costs")(np.asarray(theta, np.float32), all_phis))
         return costs[:self.num_failures], costs[self.num_failures:]
+
+    def failure_costs(self, theta: np.ndarray, phis: np.ndarray) -> np.ndarray:
+        """Costs of the failures (n,) alone: rounds that report no test figures, and the final
+        failure set, skip the test set (for a vision task, minutes of rendering)."""
+        return np.asarray(self._fn("failure_costs")(np.asarray(theta, np.float32),
+                                                    np.asarray(phis, np.float32)))
 
     def statistics(self, costs: np.ndarray, part: str) -> dict:
         """metrics_dict of `costs` for part 'failure' or 'test' (host numbers)."""
@@ -294,10 +303,14 @@ def run_experiment(config: ExperimentConfig, run_id: str | None = None, console=
             def evaluate(i: int, thetas: np.ndarray, phis: np.ndarray, best: int):
                 """Round i's figures of its best policy (runs in a thread, next to round i+1)."""
                 eval_start = time.perf_counter()
-                failure_costs, test_costs = evaluator.costs(thetas[best], phis, test_phis)
+                with_test = i % config.evaluation.test_every == 0 or i == config.rounds
+                if with_test:
+                    failure_costs, test_costs = evaluator.costs(thetas[best], phis, test_phis)
+                else:
+                    failure_costs = evaluator.failure_costs(thetas[best], phis)
                 out = _prefixed("predicted", evaluator.statistics(failure_costs, "failure"))
                 repaired = None
-                if i % config.evaluation.test_every == 0 or i == config.rounds:
+                if with_test:
                     _check_finite(task.name, "test-set cost", test_costs, i)
                     repaired = evaluator.statistics(test_costs, "test")
                     out.update(_prefixed("test", repaired))
@@ -376,7 +389,7 @@ def run_experiment(config: ExperimentConfig, run_id: str | None = None, console=
                   "executor_startup": {k: v for k, v in startup.items() if isinstance(v, (int, float))}}
         best = state.best_chain
         final_theta = state.thetas[best]
-        failure_costs, _ = evaluator.costs(final_theta, state.phis, test_phis)
+        failure_costs = evaluator.failure_costs(final_theta, state.phis)
         wall = previous_seconds + time.perf_counter() - wall_start
         summary = write_run_outputs(
             run_dir=run_dir, run_id=run_id, config=config, task=task, method=method,
