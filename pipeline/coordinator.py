@@ -98,8 +98,8 @@ def _jitted_cost_statistics():
 
 
 class PolicyEvaluator:
-    """J(theta, phi_j) of one policy against a fixed-size set of phis (failures + test set), and
-    the cost statistics of the failure and test parts; compiled in the background at creation."""
+    """J(theta, phi_j) of one policy against the failures + test set, or the failures alone (two
+    fixed shapes), and the cost statistics of each part; compiled in the background at creation."""
 
     def __init__(self, task, num_failures: int, num_test: int):
         from pipeline.compile import compile_in_background
