@@ -65,10 +65,16 @@ class L2CConfig:
 class EvaluationConfig:
     test_set_size: int = 1000  # i.i.d. prior samples of phi
     test_every: int = 1  # evaluate the current best policy every k rounds (and the last)
+    # rollouts per compiled call when a policy is evaluated (0: all in one batch); the vision
+    # tasks loop over small batches, as one batch of 1000 rendered rollouts is slow
+    batch_size: int = 0
 
     def validate(self, prefix: str) -> None:
         _positive(f"{prefix}.test_set_size", self.test_set_size)
         _positive(f"{prefix}.test_every", self.test_every)
+        if self.batch_size < 0:
+            raise ConfigError(f"{prefix}.batch_size must be 0 (one batch) or a positive count, "
+                              f"got {self.batch_size!r}")
 
 
 @dataclass(frozen=True)

@@ -74,7 +74,9 @@ def _prefixed(prefix: str, m: dict[str, Any]) -> dict[str, float]:
 
 
 @functools.lru_cache(maxsize=16)
-def _policy_costs_fn(task_name: str):
+def _policy_costs_fn(task_name: str, batch_size: int = 0):
+    """jit((theta, phis: (m, dp)) -> J(theta, phis): (m,)), in batches of `batch_size` rollouts
+    (a lax.map over them; the last is padded with copies of phis[0]), or one batch if 0."""
     import jax
     import jax.numpy as jnp
 
@@ -82,8 +84,17 @@ def _policy_costs_fn(task_name: str):
 
     task = make_task(task_name)
 
-    def costs(theta, phis):
+    def batch_costs(theta, phis):
         return task.cost_batch(jnp.broadcast_to(theta, (phis.shape[0], theta.shape[-1])), phis)
+
+    def costs(theta, phis):
+        m = phis.shape[0]
+        if batch_size == 0 or m <= batch_size:
+            return batch_costs(theta, phis)
+        num_batches = -(-m // batch_size)
+        pad = jnp.broadcast_to(phis[:1], (num_batches * batch_size - m, phis.shape[1]))
+        batches = jnp.concatenate([phis, pad]).reshape(num_batches, batch_size, phis.shape[1])
+        return jax.lax.map(lambda b: batch_costs(theta, b), batches).reshape(-1)[:m]
 
     return jax.jit(costs)
 
@@ -99,25 +110,33 @@ def _jitted_cost_statistics():
 
 class PolicyEvaluator:
     """J(theta, phi_j) of one policy against the failures + test set, or the failures alone (two
-    fixed shapes), and the cost statistics of each part; compiled in the background at creation."""
+    fixed shapes), and the cost statistics of each part; compiled in the background at creation
+    (the failures-only shape only if `failures_only_rounds`, else at its first use)."""
 
-    def __init__(self, task, num_failures: int, num_test: int):
+    def __init__(self, task, num_failures: int, num_test: int, batch_size: int = 0,
+                 failures_only_rounds: bool = True):
         from pipeline.compile import compile_in_background
 
         self.failure_level = float(task.failure_level)
         self.num_failures = num_failures
         stats = _jitted_cost_statistics()
-        self._compiled = compile_in_background({
-            "costs": (_policy_costs_fn(task.name),
-                      (np.zeros(task.theta_dim, np.float32),
-                       np.zeros((num_failures + num_test, task.phi_dim), np.float32))),
-            "failure_costs": (_policy_costs_fn(task.name),
-                              (np.zeros(task.theta_dim, np.float32),
-                               np.zeros((num_failures, task.phi_dim), np.float32))),
-            "failure_stats": (stats, (np.zeros(num_failures, np.float32), self.failure_level)),
-            "test_stats": (stats, (np.zeros(num_test, np.float32), self.failure_level))})
+        costs_fn = _policy_costs_fn(task.name, batch_size)
+        theta = np.zeros(task.theta_dim, np.float32)
+        jobs = {"costs": (costs_fn, (theta, np.zeros((num_failures + num_test, task.phi_dim), np.float32))),
+                "failure_stats": (stats, (np.zeros(num_failures, np.float32), self.failure_level)),
+                "test_stats": (stats, (np.zeros(num_test, np.float32), self.failure_level))}
+        failure_job = {"failure_costs": (costs_fn, (theta, np.zeros((num_failures, task.phi_dim), np.float32)))}
+        if failures_only_rounds:
+            jobs.update(failure_job)
+        self._compiled = compile_in_background(jobs)
+        self._deferred = {} if failures_only_rounds else failure_job
 
     def _fn(self, name: str):
+        if name in self._deferred:
+            from pipeline.compile import compiled
+
+            fn, args = self._deferred[name]
+            return compiled(fn, *args)
         return self._compiled[name].result()
 
     @functools.cached_property
@@ -227,7 +246,11 @@ def run_experiment(config: ExperimentConfig, run_id: str | None = None, console=
 
     keys = init_keys(config.seed)
     test_phis = np.asarray(task.sample_phi(keys.test_set, config.evaluation.test_set_size), np.float32)
-    evaluator = PolicyEvaluator(task, config.chains, test_phis.shape[0])  # compiles in background
+    first = (checkpoint.round_index if checkpoint is not None else 0) + 1
+    failures_only_rounds = any(i % config.evaluation.test_every and i != config.rounds
+                               for i in range(first, config.rounds + 1))
+    evaluator = PolicyEvaluator(task, config.chains, test_phis.shape[0],  # compiles in background
+                                config.evaluation.batch_size, failures_only_rounds)
     if checkpoint is None:
         state = Checkpoint(
             round_index=0, best_chain=0, initial={}, repaired={}, history=[],
@@ -315,14 +338,15 @@ def run_experiment(config: ExperimentConfig, run_id: str | None = None, console=
                     repaired = evaluator.statistics(test_costs, "test")
                     out.update(_prefixed("test", repaired))
                 out["time/evaluation_seconds"] = time.perf_counter() - eval_start
-                return out, repaired
+                return out, repaired, failure_costs
 
             last_finish = time.perf_counter()
+            last_failure_costs = None  # the last finished round's, of its best policy
 
             def finish(i: int, snapshot: tuple, m: dict, evaluation) -> None:
                 """Round i is complete: take its state, checkpoint it, then log and show it."""
-                nonlocal last_finish
-                metrics, repaired = evaluation.result()
+                nonlocal last_finish, last_failure_costs
+                metrics, repaired, last_failure_costs = evaluation.result()
                 m.update(metrics)
                 (state.thetas, state.phis, state.theta_logdensity, state.phi_logdensity,
                  state.best_chain) = snapshot
@@ -389,7 +413,10 @@ def run_experiment(config: ExperimentConfig, run_id: str | None = None, console=
                   "executor_startup": {k: v for k, v in startup.items() if isinstance(v, (int, float))}}
         best = state.best_chain
         final_theta = state.thetas[best]
-        failure_costs = evaluator.failure_costs(final_theta, state.phis)
+        # the last round evaluated this very policy on these failures; a resumed run whose rounds
+        # were all done before the interruption evaluates them here
+        failure_costs = (last_failure_costs if last_failure_costs is not None
+                         else evaluator.failure_costs(final_theta, state.phis))
         wall = previous_seconds + time.perf_counter() - wall_start
         summary = write_run_outputs(
             run_dir=run_dir, run_id=run_id, config=config, task=task, method=method,

@@ -71,3 +71,23 @@ def test_failure_is_strictly_above_the_level():
     stats = COST_STATISTICS(known_costs(), 100.0)  # no failures: the interval starts at 0
     assert int(stats.failure_count) == 0 and float(stats.failure_rate_ci_low) == 0.0
     assert float(stats.failure_rate_ci_high) == pytest.approx(1.0 - 0.025 ** (1.0 / 99), abs=1e-5)
+
+
+def test_policy_evaluator_in_batches_equals_one_batch():
+    """evaluation.batch_size loops over batches (the last one padded); the costs are unchanged."""
+    from envs import make_task
+    from pipeline.config import ConfigError, load_config
+    from pipeline.coordinator import PolicyEvaluator
+    from toy_task import register_toy_task
+
+    task = make_task(register_toy_task())
+    theta = np.asarray(task.init_theta(jax.random.key(0), 1))[0]
+    phis = np.asarray(task.sample_phi(jax.random.key(1), 11))
+    whole = PolicyEvaluator(task, num_failures=4, num_test=7)
+    batched = PolicyEvaluator(task, num_failures=4, num_test=7, batch_size=3)  # 3 + 3 + 1 padded
+    for a, b in zip(whole.costs(theta, phis[:4], phis[4:]), batched.costs(theta, phis[:4], phis[4:])):
+        np.testing.assert_allclose(a, b, rtol=1e-5)
+    np.testing.assert_allclose(batched.failure_costs(theta, phis[:4]), whole.failure_costs(theta, phis[:4]),
+                               rtol=1e-5)
+    with pytest.raises(ConfigError, match="evaluation.batch_size"):
+        load_config("power14", ["evaluation.batch_size=-1"])
