@@ -103,12 +103,19 @@ def test_cli_overrides_after_options(capsys):
 
 @pytest.mark.parametrize("method", ["r0", "gd_a", "gd_r", "l2c"])
 def test_every_method_runs(method, isolated_project):
-    config = load_config("power14", SMALL + [f"method={method}", "tracking.enabled=false"])
-    result = run_experiment(config)
-    assert np.all(np.isfinite(result.final_theta))
-    if method == "gd_r":  # no prediction: the failures are the initial prior draws
-        from envs import make_task
-        from radium_core.keys import init_keys
+    """Every method through the whole pipeline, on the toy task (r1 is small_run's, on power14)."""
+    from envs import make_task
+    from radium_core.keys import init_keys
+    from toy_task import register_toy_task
 
-        phis0 = np.asarray(make_task("power14").sample_phi(init_keys(0).init_phi, 4))
+    config = load_config("power14", SMALL + [f"task={register_toy_task()}", f"method={method}",
+                                             "tracking.enabled=false"])
+    result = run_experiment(config)
+    assert np.all(np.isfinite(result.final_theta)) and result.summary["config"]["method"] == method
+    theta0 = np.asarray(make_task("toy_quadratic").init_theta(init_keys(0).init_theta, 4))
+    phis0 = np.asarray(make_task("toy_quadratic").sample_phi(init_keys(0).init_phi, 4))
+    if method == "gd_r":  # no prediction: the failures are the initial prior draws
         np.testing.assert_array_equal(result.final_phis, phis0)
+    else:
+        assert not np.array_equal(result.final_phis, phis0)
+    assert not np.array_equal(result.final_theta, theta0[result.summary["final_policy_chain"]])
