@@ -1,6 +1,7 @@
 """drone_static / drone_dynamic: dims, priors, dynamics, cost physics, gradients, jit, theta0 files.
 
-Small render budgets and short horizons (the policy's 32x32 input is kept); one gradient test.
+Small render budgets and short horizons (the policy's 32x32 input is kept); the gradient test
+runs the closed loop with a policy that does not look (see its docstring).
 """
 
 from __future__ import annotations
@@ -14,7 +15,7 @@ import pytest
 
 import envs.weights as weights
 from envs.drone.task import (DroneConfig, Carry, TREE_HI, TREE_LO, advance, drone_network,
-                             make_drone_task, split_phi)
+                             landing_cost, make_drone_task, rollout, split_phi)
 from envs.render import RenderConfig
 
 TINY = RenderConfig(width=32, height=32, march_steps=6, shadow_steps=0, max_dist=50.0,
@@ -101,17 +102,27 @@ def test_collision_costs_more_than_a_clear_flight(net):
     assert float(sim["state"][1, -1, 0]) < -5.0 + 0.5  # frozen at the tree
 
 
-def test_cost_gradient_finite(theta_rand):
-    """One moving tree, 2 steps: the gradient compile is the expensive part of this file."""
-    task = make_drone_task("drone_dynamic", theta0=theta_rand, render=TINY, horizon=2,
-                           substeps=1, n_trees=1, n_moving=1)
-    assert task.phi_dim == 6
-    phi = jnp.asarray([-8.5, 0.3, 0.1, -0.2, 0.05, 0.02])  # the tree fills the camera's view
-    value, (g_th, g_phi) = jax.jit(jax.value_and_grad(task.cost, argnums=(0, 1)))(
-        jnp.asarray(theta_rand), phi)
-    assert np.isfinite(float(value))
-    assert np.all(np.isfinite(g_th)) and np.all(np.isfinite(g_phi))
-    assert float(jnp.abs(g_th).sum()) > 0 and float(jnp.abs(g_phi[:2]).sum()) > 0
+def test_cost_gradient_finite():
+    """Gradients of J through the drone's closed loop (wind, a moving tree, collision distance,
+    freezing, the landing cost) are finite and reach every phi block. The policy here is linear
+    in the pose and does not look (a 1x1 camera): the full CNN + renderer reverse pass took 60 s of
+    compile on 2 cores; the conv reverse pass is tested in test_policies, the renderer's in
+    test_render, and `make bench` (bench_vision) checks the full drone gradient is finite."""
+    blind = RenderConfig(width=1, height=1, march_steps=1, shadow_steps=0, max_dist=50.0)
+    cfg = DroneConfig("drone_dynamic", n_trees=1, n_moving=1, horizon=8, substeps=1, render=blind)
+
+    def cost(weights, phi):
+        act = lambda t, image, extra, carry: (jnp.tanh(weights @ extra) + jnp.asarray([1.5, 0.0]), ())
+        traj = rollout(cfg, act, phi)
+        return landing_cost(traj["reward"], traj["state"][-1])
+
+    weights = jnp.zeros((2, 5)).at[1, 1].set(-0.5)      # steer back towards y = 0
+    phi = jnp.asarray([-9.2, 0.1, 0.1, -0.2, 0.05, 0.02])  # a tree just ahead of the start
+    value, (g_w, g_phi) = jax.jit(jax.value_and_grad(cost, argnums=(0, 1)))(weights, phi)
+    assert np.isfinite(float(value)) and np.all(np.isfinite(g_w)) and np.all(np.isfinite(g_phi))
+    assert float(jnp.abs(g_w).sum()) > 0
+    for block in (g_phi[:2], g_phi[2:4], g_phi[4:]):     # tree xy, tree velocity, wind
+        assert float(jnp.abs(block).sum()) > 0
 
 
 def test_jit_matches_eager(theta_rand):
