@@ -2,7 +2,7 @@
 
 Each chain's keys come from its global index and its arithmetic is the same in every layout, but
 XLA may vectorise the batched power-flow kernel differently for another number of chains per
-call (a block of 1, 2 or 3 against LocalExecutor's 2 or 5), which can change float32 rounding in the
+call (a block of 1 or 2 against LocalExecutor's 2 or 4), which can change float32 rounding in the
 last bits; results are therefore compared to rtol=1e-5 (about 100 float32 ulps), atol=1e-6.
 MH acceptance rates get atol=1e-4: they are exp of a difference of two log-densities of size
 ~1e3, whose float32 rounding (~6e-5 each) passes straight into the rate.
@@ -40,8 +40,9 @@ def project(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def local_runs(project):
-    """executor=local reference runs, by chain count."""
-    return {n: run_experiment(load_config("power14", SMALL + [f"chains={n}"])) for n in (2, 5)}
+    """executor=local reference runs, by chain count (4 chains and 3 steps per round: the kernels of
+    test_experiment and test_faults, from the compilation cache if they ran first)."""
+    return {n: run_experiment(load_config("power14", SMALL + [f"chains={n}"])) for n in (2, 4)}
 
 
 def _numbers(tree, prefix=""):
@@ -72,7 +73,7 @@ def assert_same_run(got, want):
 
 
 @pytest.mark.parametrize("chains,chains_per_actor,blocks", [
-    (5, "auto", 2),  # 2 CPUs: blocks [0, 3) + [3, 5) per population, uneven
+    (4, "auto", 2),  # 2 CPUs: blocks [0, 2) + [2, 4) per population (uneven blocks: chain_blocks)
     (2, 1, 2),       # the design card's one chain per actor
 ])
 def test_ray_matches_local(ray_cluster, local_runs, chains, chains_per_actor, blocks):
@@ -96,7 +97,7 @@ def test_ray_matches_local(ray_cluster, local_runs, chains, chains_per_actor, bl
 def test_chain_blocks_rule():
     assert chain_blocks(4, 1, 2) == [(0, 1), (1, 2), (2, 3), (3, 4)]
     assert chain_blocks(5, 2, 2) == [(0, 2), (2, 4), (4, 5)]
-    assert chain_blocks(5, "auto", 2) == [(0, 3), (3, 5)]  # test_ray_matches_local's uneven blocks
+    assert chain_blocks(5, "auto", 2) == [(0, 3), (3, 5)]  # uneven: the executor gathers blocks by their bounds
     assert chain_blocks(10, "auto", 2) == [(0, 5), (5, 10)]  # 2 cores: 2 actors per population
     assert chain_blocks(10, "auto", 4) == [(0, 3), (3, 6), (6, 8), (8, 10)]
     assert chain_blocks(10, "auto", 16) == [(i, i + 1) for i in range(10)]  # a CPU per chain
