@@ -138,8 +138,8 @@ def test_simulator_error_in_actor_ends_the_run(ray_cluster, project):
     assert not (project / "runs" / "power14_raising" / "raising" / "summary.json").exists()
 
 
-def _start_driver(project: Path, run_root: Path, *args: str) -> subprocess.Popen:
-    """`python -m pipeline experiment power14 ...` in a child process on the session's Ray."""
+def _start_driver(project: Path, *args: str) -> subprocess.Popen:
+    """`python -m pipeline experiment <args>` in a child process on the session's Ray."""
     env = {**os.environ, "RADIUM_PROJECT_DIR": str(project), "RADIUM_TASK_MODULES": str(PLUGIN),
            "RAY_ADDRESS": ray.get_runtime_context().gcs_address,
            # the session's compilation cache, not one in the throw-away project folder: the
@@ -151,9 +151,8 @@ def _start_driver(project: Path, run_root: Path, *args: str) -> subprocess.Popen
     # child starts with Python's usual KeyboardInterrupt handler.
     previous = signal.signal(signal.SIGINT, signal.default_int_handler)
     try:
-        return subprocess.Popen([sys.executable, "-m", "pipeline", "experiment", "power14", *FAULT,
-                                 *args], cwd=ROOT, env=env, stdout=subprocess.PIPE,
-                                stderr=subprocess.PIPE, text=True)
+        return subprocess.Popen([sys.executable, "-m", "pipeline", "experiment", *args], cwd=ROOT,
+                                env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     finally:
         signal.signal(signal.SIGINT, previous)
 
@@ -161,33 +160,6 @@ def _start_driver(project: Path, run_root: Path, *args: str) -> subprocess.Popen
 def _only_run_dir(root: Path):
     dirs = [p for p in root.glob("*") if p.is_dir()] if root.exists() else []
     return dirs[0] if len(dirs) == 1 else None
-
-
-def test_killed_driver_resumes_into_the_same_mlflow_run(ray_cluster, tmp_path, monkeypatch, reference):
-    """SIGKILL the driver mid-run, then `--resume`: the run ends as if never interrupted, in the
-    same MLflow run, each round logged exactly once."""
-    root = tmp_path / "runs" / "power14_slow"
-    driver = _start_driver(tmp_path, root, "task=power14_slow", "executor=ray")
-    try:
-        run_dir = _wait_for_round(lambda: _only_run_dir(root), 2)
-    finally:
-        driver.kill()
-        driver.communicate(timeout=30)
-    interrupted_at = _checkpoint_round(run_dir)
-    assert 2 <= interrupted_at < ROUNDS and not (run_dir / "summary.json").exists()
-
-    from pipeline.cli import main
-
-    monkeypatch.setenv("RADIUM_PROJECT_DIR", str(tmp_path))
-    assert main(["experiment", "power14_slow", "--resume", run_dir.name, "--no-progress"]) == 0
-    summary = json.loads((run_dir / "summary.json").read_text())
-    assert summary["resumed_from_round"] == interrupted_at
-    client, run = _mlflow_run(tmp_path, run_dir.name)
-    assert run.info.status == "FINISHED"
-    steps = [m.step for m in client.get_metric_history(run.info.run_id, "tau")]
-    assert sorted(steps) == list(range(1, ROUNDS + 1))  # every round once, none twice
-    result = _result_from(run_dir, summary)
-    assert_same_run(result, reference)
 
 
 def _result_from(run_dir: Path, summary: dict):
@@ -200,10 +172,15 @@ def _result_from(run_dir: Path, summary: dict):
     return RunResult(summary["run_id"], run_dir, summary, theta, phis)
 
 
-def test_ctrl_c_stops_actors_and_leaves_a_resumable_run(ray_cluster, tmp_path, monkeypatch, reference):
+def test_ctrl_c_then_a_killed_driver_then_resume(ray_cluster, tmp_path, monkeypatch, reference):
+    """One run, interrupted twice (one driver start per interruption, each costs seconds):
+    1. Ctrl-C: the driver exits 130 naming RESUME=<run_id>, its chain actors stop, MLflow says KILLED.
+    2. `--resume` in a new driver on Ray, SIGKILLed at least one round later (no clean-up at all).
+    3. `--resume` again, here in-process (the executor may change on resume): the run ends as if
+       never interrupted, in the same MLflow run, each round logged exactly once."""
     root = tmp_path / "runs" / "power14_slow"
     before = {p.pid for p in _chain_actor_processes()}
-    driver = _start_driver(tmp_path, root, "task=power14_slow", "executor=ray")
+    driver = _start_driver(tmp_path, "power14", *FAULT, "task=power14_slow", "executor=ray")
     run_dir = _wait_for_round(lambda: _only_run_dir(root), 2)
     driver.send_signal(signal.SIGINT)
     _, stderr = driver.communicate(timeout=60)
@@ -215,13 +192,30 @@ def test_ctrl_c_stops_actors_and_leaves_a_resumable_run(ray_cluster, tmp_path, m
     assert not {p.pid for p in _chain_actor_processes()} - before, "chain actors outlived Ctrl-C"
     _, run = _mlflow_run(tmp_path, run_dir.name)
     assert run.info.status == "KILLED"
+    stopped_at = _checkpoint_round(run_dir)
+    assert 2 <= stopped_at < ROUNDS - 1, f"Ctrl-C took effect only after round {stopped_at}"
+
+    driver = _start_driver(tmp_path, "power14_slow", "--resume", run_dir.name, "--no-progress")
+    try:
+        _wait_for_round(lambda: run_dir, stopped_at + 1)
+    finally:
+        driver.kill()
+        driver.communicate(timeout=30)
+    killed_at = _checkpoint_round(run_dir)
+    assert stopped_at < killed_at < ROUNDS and not (run_dir / "summary.json").exists()
+
+    from pipeline.cli import main
 
     monkeypatch.setenv("RADIUM_PROJECT_DIR", str(tmp_path))
-    # the run goes on where it stopped, here in-process (the executor may change on resume; the
-    # driver-kill test resumes on Ray): the result is the uninterrupted run's
-    result = resume_experiment(run_dir.name, ["executor=local"], task="power14_slow")
-    assert result.summary["executor"] == "local" and result.summary["resumed_from_round"] >= 2
-    assert_same_run(result, reference)
+    assert main(["experiment", "power14_slow", "--resume", run_dir.name, "--no-progress",
+                 "executor=local"]) == 0
+    summary = json.loads((run_dir / "summary.json").read_text())
+    assert summary["resumed_from_round"] == killed_at and summary["executor"] == "local"
+    client, run = _mlflow_run(tmp_path, run_dir.name)
+    assert run.info.status == "FINISHED"
+    steps = [m.step for m in client.get_metric_history(run.info.run_id, "tau")]
+    assert sorted(steps) == list(range(1, ROUNDS + 1))  # every round once, none twice
+    assert_same_run(_result_from(run_dir, summary), reference)
 
 
 def test_resume_refuses_what_would_change_the_result(project, reference):
