@@ -27,6 +27,9 @@ configure_jax(os.environ.get("RADIUM_JAX_CACHE_DIR") or ROOT / ".jax_cache")
 
 # Ray modules that get a worker (and a local Ray) of their own; the other Ray modules share one
 SEPARATE_RAY_MODULES = ("test_faults",)
+# modules that share a per-process cached fixture (bundle_helpers.tiny_search_bundle: a search3v5
+# run and its export, 30-45 s) run on one worker, so it is built once
+SHARED_FIXTURE_GROUPS = {"test_bundle_manifest": "search-bundle", "test_robotarium_bundle": "search-bundle"}
 
 
 def pytest_collection_modifyitems(config, items):
@@ -41,7 +44,7 @@ def pytest_collection_modifyitems(config, items):
     def group(module: str) -> str:
         if module in SEPARATE_RAY_MODULES and module in ray_modules:
             return f"ray-{module}"
-        return "ray" if module in ray_modules else module
+        return "ray" if module in ray_modules else SHARED_FIXTURE_GROUPS.get(module, module)
 
     for item in items:
         item.add_marker(pytest.mark.xdist_group(group(item.module.__name__)))
