@@ -94,6 +94,9 @@ class OutputConfig:
     # `python -m pipeline experiment` ends by writing the hardware bundle (bundles/<task>/<run_id>/)
     # and logging it to the MLflow run under bundle/; sweeps and library calls never do
     export_bundle: bool = True
+    # a vision task's run ends by rendering its worst failure before and after repair
+    # (views/*.png, in MLflow too); false skips that (one rollout compile and two rollouts)
+    views: bool = True
 
     def validate(self, prefix: str) -> None:
         if not self.runs_dir:

@@ -181,7 +181,8 @@ def run_dir_for(config: ExperimentConfig, run_id: str) -> Path:
 
 
 # Fields a resumed run may change: where and how it runs, never what it computes.
-RESUME_OVERRIDABLE = ("executor", "ray.", "output.progress", "output.export_bundle", "tracking.uri")
+RESUME_OVERRIDABLE = ("executor", "ray.", "output.progress", "output.export_bundle", "output.views",
+                      "tracking.uri")
 
 
 def resume_experiment(run_id: str, overrides: tuple[str, ...] | list[str] = (), task: str | None = None,
@@ -431,7 +432,7 @@ def run_experiment(config: ExperimentConfig, run_id: str | None = None, console=
                              "final/predicted_failures": float((failure_costs > task.failure_level).sum())})
         from pipeline.views import has_camera, write_run_views
 
-        if has_camera(task):  # what the policy sees, before and after repair, in MLflow too
+        if config.output.views and has_camera(task):  # what the policy sees, before and after repair
             theta0 = np.asarray(task.init_theta(keys.init_theta, config.chains))[0]  # chain 0
             write_run_views(run_dir, task, theta0, final_theta, state.phis, failure_costs)
         tracker.log_artifacts(run_dir)

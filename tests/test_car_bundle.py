@@ -20,7 +20,7 @@ from hardware_export.onnx_policy import build_car_policy_model, run_onnx
 
 TINY_CAR = ["executor=local", "method=r0", "rounds=1", "steps_per_round=1", "chains=2",
             "quench_rounds=0", "evaluation.test_set_size=4", "tracking.enabled=false",
-            "output.progress=false"]
+            "output.progress=false", "output.views=false"]  # views: tests/test_views.py
 
 
 @pytest.fixture(scope="module")

@@ -85,3 +85,7 @@ def test_experiment_logs_views(toy, isolated_project):
     client = MlflowClient(result.summary["mlflow"]["tracking_uri"])
     names = [f.path for f in client.list_artifacts(result.summary["mlflow"]["run_id"], "views")]
     assert sorted(names) == ["views/initial_worst_failure.png", "views/repaired_worst_failure.png"]
+    # output.views=false: no rendering at the end (the same kernels, from this process's cache)
+    quiet = run_experiment(load_config("camera_toy", overrides + ["output.views=false", "tracking.enabled=false"],
+                                       path=config_path("power14")))
+    assert not (quiet.run_dir / "views").exists()
