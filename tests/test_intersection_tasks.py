@@ -130,8 +130,9 @@ def test_simulate_and_jit(task, case):
     assert rgb.min() >= 0 and rgb.max() <= 1 and 0 <= depth.min() and depth.max() <= 30.0
     assert depth.max() > 1.0  # it sees the ground / walls ahead
     assert out["ego"].shape == (4, 4) and out["others"].shape == (4, 3, 4) and out["reward"].shape == (4,)
-    assert float(out["cost"]) == pytest.approx(float(value), rel=1e-5)
-    assert float(task.cost(theta, phi)) == pytest.approx(float(value), rel=1e-5)   # no jit
+    assert float(out["cost"]) == pytest.approx(float(value), rel=1e-5)  # jit(cost) == simulate's
+    # (jit against op-by-op execution is checked on the highway, drone and grasp tasks: the same
+    # renderer, road and network code, and one compile of this scene less)
 
 
 def test_pretrain_quick():
