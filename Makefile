@@ -87,6 +87,7 @@ bench: setup
 	$(PY) benchmarks/bench_fiedler.py
 	$(PY) benchmarks/bench_render.py
 	$(PY) benchmarks/bench_vision.py
+	$(PY) benchmarks/bench_eval_batch.py
 
 mlflow-ui: setup
 	MLFLOW_SERVER_ENABLE_JOB_EXECUTION=false $(VENV)/bin/mlflow ui --backend-store-uri sqlite:///mlflow.db \

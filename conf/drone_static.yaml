@@ -29,6 +29,8 @@ l2c:
 evaluation:
   test_set_size: 1000   # one evaluation = 1000 forward rollouts, ~0.26 s each on 1 CPU core (~4-5 min)
   test_every: 5         # rounds 5 and 10 (and the last): 2 evaluations per run
+  batch_size: 4         # rollouts per compiled call: highway, 64 samples side by side: 0.33 s per
+                        # rollout in batches of 4, 0.51 s in one batch of 64 (benchmarks/bench_eval_batch.py)
 ray:                  # executor=ray only
   address: null       # null: $RAY_ADDRESS if set, else start a local Ray on this machine's cores
   chains_per_actor: auto

@@ -35,6 +35,8 @@ l2c:
 evaluation:
   test_set_size: 1000
   test_every: 5
+  batch_size: 4         # rollouts per compiled call: highway, 64 samples side by side: 0.33 s per
+                        # rollout in batches of 4, 0.51 s in one batch of 64 (benchmarks/bench_eval_batch.py)
 ray:                  # executor=ray only
   address: null       # null: $RAY_ADDRESS if set, else start a local Ray on this machine's cores
   chains_per_actor: auto  # n chains per actor (1: one actor per chain), or auto: min(chains, CPUs) actors per population
