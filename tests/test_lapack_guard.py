@@ -6,35 +6,27 @@ LAPACK calls in the task's compiled cost and then evaluates between kernels inst
 
 from __future__ import annotations
 
-import jax
 import jax.numpy as jnp
 import numpy as np
 
 from envs import make_task, register_task
-from envs.task import Task, blocks_from_sizes
 from pipeline.config import load_config
 from pipeline.coordinator import run_experiment
+from toy_task import small_gaussian_task
 
 SMALL = ["rounds=3", "steps_per_round=3", "quench_rounds=1", "chains=4",
          "evaluation.test_set_size=64", "tracking.enabled=false", "output.progress=false",
          "executor=local"]
 
 
-def _eigh_task() -> Task:
+def _eigh_task():
     """J = the largest eigenvalue of a 3x3 symmetric matrix built from theta and phi."""
 
     def cost(theta, phi):
         a = jnp.outer(theta, phi)
         return jnp.linalg.eigvalsh(a + a.T)[-1]
 
-    return Task(name="toy_eigh", theta_dim=3, phi_dim=3, failure_level=2.0,
-                theta_blocks=blocks_from_sizes([("t", 3, "", "")]),
-                phi_blocks=blocks_from_sizes([("p", 3, "", "")]),
-                init_theta=lambda key, n: 0.5 * jax.random.normal(key, (n, 3)),
-                sample_phi=lambda key, n: jax.random.normal(key, (n, 3)),
-                theta_logprior=lambda t: -0.5 * jnp.sum(t ** 2),
-                phi_logprior=lambda p: -0.5 * jnp.sum(p ** 2), cost=cost,
-                simulate=lambda t, p: {"cost": cost(t, p)})
+    return small_gaussian_task("toy_eigh", cost, 2.0)
 
 
 def test_lapack_task_is_evaluated_between_kernels(isolated_project):

@@ -15,11 +15,9 @@ from envs.task import Task, blocks_from_sizes
 NAME = "toy_quadratic"
 
 
-def _toy_task() -> Task:
-    def cost(theta, phi):
-        return jnp.sum((theta - phi) ** 2)
-
-    return Task(name=NAME, theta_dim=3, phi_dim=3, failure_level=6.0,
+def small_gaussian_task(name: str, cost, failure_level: float) -> Task:
+    """A 3 + 3-dimensional task with standard Gaussian priors (theta0 ~ N(0, 0.5^2)) and `cost`."""
+    return Task(name=name, theta_dim=3, phi_dim=3, failure_level=failure_level,
                 theta_blocks=blocks_from_sizes([("t", 3, "", "")]),
                 phi_blocks=blocks_from_sizes([("p", 3, "", "")]),
                 init_theta=lambda key, n: 0.5 * jax.random.normal(key, (n, 3)),
@@ -27,6 +25,10 @@ def _toy_task() -> Task:
                 theta_logprior=lambda t: -0.5 * jnp.sum(t ** 2),
                 phi_logprior=lambda p: -0.5 * jnp.sum(p ** 2), cost=cost,
                 simulate=lambda t, p: {"cost": cost(t, p)})
+
+
+def _toy_task() -> Task:
+    return small_gaussian_task(NAME, lambda theta, phi: jnp.sum((theta - phi) ** 2), 6.0)
 
 
 def register_toy_task() -> str:
