@@ -247,9 +247,9 @@ def run_experiment(config: ExperimentConfig, run_id: str | None = None, console=
 
     keys = init_keys(config.seed)
     test_phis = np.asarray(task.sample_phi(keys.test_set, config.evaluation.test_set_size), np.float32)
-    first = (checkpoint.round_index if checkpoint is not None else 0) + 1
+    first_round = (checkpoint.round_index if checkpoint is not None else 0) + 1
     failures_only_rounds = any(i % config.evaluation.test_every and i != config.rounds
-                               for i in range(first, config.rounds + 1))
+                               for i in range(first_round, config.rounds + 1))
     evaluator = PolicyEvaluator(task, config.chains, test_phis.shape[0],  # compiles in background
                                 config.evaluation.batch_size, failures_only_rounds)
     if checkpoint is None:
@@ -282,7 +282,6 @@ def run_experiment(config: ExperimentConfig, run_id: str | None = None, console=
     executor = make_executor(config.executor, task, method, round_settings(config), config.seed,
                              ray_config=config.ray)
     status = "FAILED"
-    first_round = state.round_index + 1
 
     def save(round_index: int) -> None:
         state.round_index = round_index
