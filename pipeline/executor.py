@@ -7,6 +7,7 @@ subsets) slots in behind the same four methods without touching radium_core.
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import time
 from dataclasses import dataclass
@@ -68,13 +69,33 @@ def round_keys(seed: int, population: int, chain_indices: np.ndarray, round_inde
                                 np.int32(round_index))
 
 
+def with_jitted_cost_batch(problem):
+    """`problem` with its `cost_batch` under jax.jit, so a kernel traces the simulator once.
+
+    A population update evaluates its log-density twice (the sampler's init and its step), each
+    a vmapped `cost_batch`; jit's trace cache serves the second evaluation, and the other
+    population's update too when both use the same object. The computation is the same (an inner
+    jit is inlined). Measured for highway_car at 2 chains: trace + lowering of the repair and
+    predict updates 15 s + 15 s -> 7.5 s + 5.8 s (r1), 5.0 s + 5.9 s -> 2.9 s + 1.2 s (r0).
+    """
+    import jax
+
+    return dataclasses.replace(problem, cost_batch=jax.jit(problem.cost_batch))
+
+
+@functools.lru_cache(maxsize=16)
+def _task_with_jitted_cost_batch(task_name: str):
+    from envs import make_task
+
+    return with_jitted_cost_batch(make_task(task_name))
+
+
 @functools.lru_cache(maxsize=32)
 def _jitted_update(task_name: str, method: Method, settings: RoundSettings, population: int):
     import jax
 
-    from envs import make_task
-
-    return jax.jit(make_population_update(make_task(task_name), method, settings, population))
+    problem = _task_with_jitted_cost_batch(task_name)
+    return jax.jit(make_population_update(problem, method, settings, population))
 
 
 def jitted_population_update(problem, method: Method, settings: RoundSettings, population: int):
@@ -87,7 +108,7 @@ def jitted_population_update(problem, method: Method, settings: RoundSettings, p
         return _jitted_update(problem.name, method, settings, population)
     import jax
 
-    return jax.jit(make_population_update(problem, method, settings, population))
+    return jax.jit(make_population_update(with_jitted_cost_batch(problem), method, settings, population))
 
 
 class LocalExecutor:
