@@ -51,6 +51,10 @@ from radium_core.rounds import RoundSettings
 # Partial help against XLA sizing its thread pool to every host core (ecosystem notes §3.5).
 ACTOR_XLA_FLAGS = "--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1"
 OBJECT_STORE_BYTES = 256 * 1024**2  # positions and per-chain figures only: small and fixed
+# Ray pre-starts one idle default worker per CPU. Chain actors and sweep cells run with their own
+# runtime_env, so those never serve them: they only cost start-up and idle CPU (measured on a
+# 2-CPU local Ray: 7.4 s -> 5.1 s of CPU to start, 2.5 -> 1.6 s of CPU per idle minute).
+LOCAL_RAY_SYSTEM_CONFIG = {"enable_worker_prestart": False, "prestart_worker_first_driver": False}
 
 log = logging.getLogger(__name__)
 _started_ray = False  # whether this process's ray.init came from ensure_ray
@@ -80,10 +84,17 @@ def ensure_ray(address: str | None = None) -> bool:
     if address:
         ray.init(address=address, ignore_reinit_error=True)
     else:
-        ray.init(address="local", num_cpus=_local_cpus(), include_dashboard=False,
-                 object_store_memory=OBJECT_STORE_BYTES, ignore_reinit_error=True)
+        start_local_ray(_local_cpus())
     _started_ray, _init_seconds = True, time.perf_counter() - start
     return True
+
+
+def start_local_ray(num_cpus: int) -> None:
+    """A private local Ray on this machine: `num_cpus` CPUs, no dashboard, a fixed object store,
+    no pre-started idle workers."""
+    ray.init(address="local", num_cpus=num_cpus, include_dashboard=False,
+             object_store_memory=OBJECT_STORE_BYTES, ignore_reinit_error=True,
+             _system_config=LOCAL_RAY_SYSTEM_CONFIG)
 
 
 class ChainActorError(RuntimeError):

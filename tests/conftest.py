@@ -47,7 +47,8 @@ def pytest_collection_modifyitems(config, items):
         return "ray" if module in ray_modules else SHARED_FIXTURE_GROUPS.get(module, module)
 
     for item in items:
-        item.add_marker(pytest.mark.xdist_group(group(item.module.__name__)))
+        _GROUP_OF[item.nodeid] = group(item.module.__name__)
+        item.add_marker(pytest.mark.xdist_group(_GROUP_OF[item.nodeid]))
 
     def rank(item) -> int:
         g = group(item.module.__name__)
@@ -63,15 +64,30 @@ def isolated_project(tmp_path, monkeypatch):
     return tmp_path
 
 
-@pytest.fixture(scope="session")
+_GROUP_OF: dict[str, str] = {}  # test node id -> its xdist group (set at collection)
+_RAY_STARTED_HERE: list[bool] = []  # non-empty while a Ray started by ray_cluster is up
+
+
+@pytest.fixture
 def ray_cluster():
-    """One local Ray for the whole test session (start + stop cost seconds): 2 CPUs, no dashboard,
-    a fixed object store. Started on first use; executors leave a Ray they did not start alone."""
+    """One local Ray per group of Ray tests (start + stop cost seconds): 2 CPUs, no dashboard, a
+    fixed object store. Started on first use and shut down when the worker leaves the group
+    (pytest_runtest_teardown below): an idle local Ray costs 1.6 s of CPU a minute, for the rest
+    of the session otherwise. Executors leave a Ray they did not start alone."""
     ray = pytest.importorskip("ray")
-    started = not ray.is_initialized()
-    if started:
-        ray.init(address="local", num_cpus=2, include_dashboard=False,
-                 object_store_memory=256 * 1024**2)
-    yield ray
-    if started:
+    if not ray.is_initialized():
+        from pipeline.ray_executor import start_local_ray
+
+        start_local_ray(2)
+        _RAY_STARTED_HERE.append(True)
+    return ray
+
+
+@pytest.hookimpl(trylast=True)
+def pytest_runtest_teardown(item, nextitem):
+    leaving = nextitem is None or _GROUP_OF.get(nextitem.nodeid) != _GROUP_OF.get(item.nodeid)
+    if _RAY_STARTED_HERE and leaving:
+        import ray
+
         ray.shutdown()
+        _RAY_STARTED_HERE.clear()
