@@ -13,7 +13,6 @@ import os
 import signal
 import subprocess
 import sys
-import threading
 import time
 from pathlib import Path
 
@@ -100,32 +99,6 @@ def _mlflow_run(project: Path, run_id: str):
     return client, runs[0]
 
 
-def test_killed_actor_is_restarted_and_reseeded(ray_cluster, project, reference):
-    """SIGKILL one chain actor mid-run: Ray restarts it, the coordinator re-seeds it from the last
-    completed round and runs that round again; the result equals the undisturbed run's."""
-    config = _config("power14_slow", "executor=ray", "tracking.enabled=false")
-    run_id = "actor-kill"
-    run_dir = project / "runs" / "power14_slow" / run_id
-    killed: list[int] = []
-
-    def kill_one_actor():
-        _wait_for_round(lambda: run_dir, 2)
-        victim = _chain_actor_processes()[0]
-        killed.append(victim.pid)
-        victim.kill()
-
-    killer = threading.Thread(target=kill_one_actor, daemon=True)
-    killer.start()
-    result = run_experiment(config, run_id=run_id)
-    killer.join(timeout=5)
-    assert killed, "the killer thread never found a chain actor"
-    assert not psutil.pid_exists(killed[0]) or psutil.Process(killed[0]).status() == psutil.STATUS_ZOMBIE
-    assert json.loads((run_dir / "summary.json").read_text())["run_id"] == run_id
-    restarts = load_checkpoint(run_dir).extra["actor_restarts"]
-    assert restarts >= 1
-    assert_same_run(result, reference)
-
-
 def test_simulator_error_in_actor_ends_the_run(ray_cluster, project):
     from pipeline.ray_executor import ChainActorError
 
@@ -172,20 +145,28 @@ def _result_from(run_dir: Path, summary: dict):
     return RunResult(summary["run_id"], run_dir, summary, theta, phis)
 
 
-def test_ctrl_c_then_a_killed_driver_then_resume(ray_cluster, tmp_path, monkeypatch, reference):
-    """One run, interrupted twice (one driver start per interruption, each costs seconds):
-    1. Ctrl-C: the driver exits 130 naming RESUME=<run_id>, its chain actors stop, MLflow says KILLED.
-    2. `--resume` in a new driver on Ray, SIGKILLed at least one round later (no clean-up at all).
-    3. `--resume` again, here in-process (the executor may change on resume): the run ends as if
-       never interrupted, in the same MLflow run, each round logged exactly once."""
+def test_killed_actor_ctrl_c_killed_driver_then_resume(ray_cluster, tmp_path, monkeypatch, reference):
+    """One run, disturbed three times (each driver start and each actor restart costs seconds of
+    CPU, so one run takes all the faults):
+    1. SIGKILL of a chain actor after round 1: Ray restarts it, the coordinator re-seeds it from the
+       last completed round and runs that round again (counted in the checkpoint).
+    2. Ctrl-C: the driver exits 130 naming RESUME=<run_id>, its chain actors stop, MLflow says KILLED.
+    3. `--resume` in a new driver on Ray, SIGKILLed at least one round later (no clean-up at all).
+    4. `--resume` again, here in-process (the executor may change on resume): the run ends as if
+       never disturbed, in the same MLflow run, each round logged exactly once."""
     root = tmp_path / "runs" / "power14_slow"
     before = {p.pid for p in _chain_actor_processes()}
     driver = _start_driver(tmp_path, "power14", *FAULT, "task=power14_slow", "executor=ray")
-    run_dir = _wait_for_round(lambda: _only_run_dir(root), 2)
+    run_dir = _wait_for_round(lambda: _only_run_dir(root), 1)
+    victim = next(p for p in _chain_actor_processes() if p.pid not in before)
+    victim.kill()
+    _wait_for_round(lambda: run_dir, 3)
+    assert not psutil.pid_exists(victim.pid) or psutil.Process(victim.pid).status() == psutil.STATUS_ZOMBIE
     driver.send_signal(signal.SIGINT)
     _, stderr = driver.communicate(timeout=60)
     assert driver.returncode == 130, stderr[-2000:]
     assert f"RESUME={run_dir.name}" in stderr
+    assert load_checkpoint(run_dir).extra["actor_restarts"] >= 1, "the killed actor was not noticed"
     deadline = time.monotonic() + 30
     while {p.pid for p in _chain_actor_processes()} - before and time.monotonic() < deadline:
         time.sleep(0.2)
@@ -193,7 +174,7 @@ def test_ctrl_c_then_a_killed_driver_then_resume(ray_cluster, tmp_path, monkeypa
     _, run = _mlflow_run(tmp_path, run_dir.name)
     assert run.info.status == "KILLED"
     stopped_at = _checkpoint_round(run_dir)
-    assert 2 <= stopped_at < ROUNDS - 1, f"Ctrl-C took effect only after round {stopped_at}"
+    assert 3 <= stopped_at < ROUNDS - 1, f"Ctrl-C took effect only after round {stopped_at}"
 
     driver = _start_driver(tmp_path, "power14_slow", "--resume", run_dir.name, "--no-progress")
     try:
