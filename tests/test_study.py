@@ -73,8 +73,14 @@ def test_orderings_report_which_claims_hold():
 
 @pytest.mark.slow
 def test_smoke_study_end_to_end(ray_cluster, isolated_project):
+    """The smoke study of power14 x r1 x seeds 0, 1 is one sweep (tests/test_sweep.py checks only
+    the sweep's table and arguments): cells as concurrent Ray tasks, one parent MLflow run per
+    sweep with a nested run per cell, the sweep's table; then the study's figures, tables and
+    results.md read back from MLflow, and a study that goes on runs only what it lacks."""
     from mlflow.tracking import MlflowClient
 
+    from pipeline.config import load_config
+    from pipeline.coordinator import run_experiment
     from pipeline.study import run_study
     from pipeline.study_report import write_report
 
@@ -83,12 +89,44 @@ def test_smoke_study_end_to_end(ray_cluster, isolated_project):
     folder = run_study(plan, report=False)
     record = json.loads((folder / "study.json").read_text())
     assert list(record["sweeps"]) == ["power14"] and record["wall_time_seconds"] > 0
+
+    # the sweep: its table from the run summaries, nested MLflow runs, cells that are ordinary runs
+    sweep = record["sweeps"]["power14"]
+    table = pd.read_csv(sweep["sweep_dir"] + "/results.csv")
+    assert list(table["method"]) == ["r1"]
+    summaries = [json.loads((isolated_project / "runs" / "power14" /
+                             f"{sweep['sweep_id']}-r1-s{seed}" / "summary.json").read_text())
+                 for seed in (0, 1)]
+    values = np.array([s["repaired"]["mean_cost"] for s in summaries])
+    np.testing.assert_allclose(table.loc[0, "test_mean_cost_mean"], values.mean(), rtol=1e-6)
+    np.testing.assert_allclose(table.loc[0, "test_mean_cost_std"], values.std(ddof=1), rtol=1e-6)
+    assert all(s["mlflow"]["parent_run_id"] == sweep["mlflow_parent_run_id"] for s in summaries)
+    client = MlflowClient(tracking_uri=f"sqlite:///{isolated_project / 'mlflow.db'}")
+    parent = client.get_run(sweep["mlflow_parent_run_id"])
+    assert parent.info.status == "FINISHED"
+    assert parent.data.metrics["r1/test_failure_rate_mean"] == pytest.approx(
+        table.loc[0, "test_failure_rate_mean"])
+    children = client.search_runs([parent.info.experiment_id],
+                                  filter_string=f"tags.mlflow.parentRunId = '{parent.info.run_id}'")
+    assert sorted(c.data.tags["radium.run_id"] for c in children) == sorted(
+        f"{sweep['sweep_id']}-r1-s{seed}" for seed in (0, 1))
+    assert all(c.info.status == "FINISHED" for c in children)
+    assert [m.step for m in client.get_metric_history(children[0].info.run_id, "tau")] == [1, 2, 3]
+    assert {"results.csv", "cells.csv", "sweep.json"} <= {
+        a.path for a in client.list_artifacts(parent.info.run_id)}
+    direct = run_experiment(load_config("power14", [*plan.overrides["power14"], "method=r1", "seed=1",
+                                                    "executor=local", "tracking.enabled=false",
+                                                    "output.progress=false"]))
+    np.testing.assert_allclose(summaries[1]["repaired"]["mean_cost"],
+                               direct.summary["repaired"]["mean_cost"], rtol=1e-6)
+
+    # the study's report, read back from MLflow
     write_report(folder, out_dir=out, runtime_trials=0)  # rollout timing: its own test below
     for name in ("comparison.png", "convergence.png"):
         assert (out / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     cells = pd.read_csv(out / "cells.csv")
     assert sorted(cells["seed"]) == [0, 1]
-    sweep_cells = pd.read_csv(record["sweeps"]["power14"]["sweep_dir"] + "/cells.csv")
+    sweep_cells = pd.read_csv(sweep["sweep_dir"] + "/cells.csv")
     # the report reads MLflow; the sweep wrote its own table from the run summaries: they agree
     np.testing.assert_allclose(sorted(cells["failure_rate"]),
                                sorted(sweep_cells["test_failure_rate"]), rtol=1e-6)
@@ -101,7 +139,6 @@ def test_smoke_study_end_to_end(ray_cluster, isolated_project):
     # going on with the same study runs only what it lacks (nothing here), in the same MLflow run
     again = run_study(plan, report=False, study_id=record["study_id"])
     assert again == folder
-    client = MlflowClient(tracking_uri=f"sqlite:///{isolated_project / 'mlflow.db'}")
     run = client.get_run(record["mlflow_run_id"])
     assert run.info.status == "FINISHED" and run.data.params["overrides.power14"]
     with pytest.raises(ConfigError, match="continue it with the same"):
