@@ -75,7 +75,9 @@ def test_experiment_logs_views(toy, isolated_project):
     from pipeline.config import config_path, load_config
     from pipeline.coordinator import run_experiment
 
-    overrides = ["task=camera_toy", "executor=local", "rounds=2", "steps_per_round=2", "chains=2",
+    # r0 (gradient-free): the views do not depend on the method, and the renderer's reverse pass
+    # would cost a 12 s compile here (tests/test_render.py checks it)
+    overrides = ["task=camera_toy", "method=r0", "executor=local", "rounds=2", "steps_per_round=2", "chains=2",
                  "quench_rounds=0", "evaluation.test_set_size=8", "output.progress=false",
                  "output.export_bundle=false"]
     config = load_config("camera_toy", overrides, path=config_path("power14"))
