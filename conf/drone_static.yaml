@@ -31,6 +31,7 @@ evaluation:
   test_every: 5         # rounds 5 and 10 (and the last): 2 evaluations per run
   batch_size: 4         # rollouts per compiled call: highway, 64 samples side by side: 0.33 s per
                         # rollout in batches of 4, 0.51 s in one batch of 64 (benchmarks/bench_eval_batch.py)
+  workers: 2            # shards of the test set evaluated side by side, one per core of a 2-core laptop
 ray:                  # executor=ray only
   address: null       # null: $RAY_ADDRESS if set, else start a local Ray on this machine's cores
   chains_per_actor: auto

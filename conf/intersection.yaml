@@ -38,6 +38,7 @@ evaluation:
   test_every: 5
   batch_size: 4         # rollouts per compiled call: highway, 64 samples side by side: 0.33 s per
                         # rollout in batches of 4, 0.51 s in one batch of 64 (benchmarks/bench_eval_batch.py)
+  workers: 2            # shards of the test set evaluated side by side, one per core of a 2-core laptop
 ray:                  # executor=ray only
   address: null       # null: $RAY_ADDRESS if set, else start a local Ray on this machine's cores
   chains_per_actor: auto  # n chains per actor (1: one actor per chain), or auto: min(chains, CPUs) actors per population

@@ -68,10 +68,15 @@ class EvaluationConfig:
     # rollouts per compiled call when a policy is evaluated (0: all in one batch); the vision
     # tasks loop over small batches, as one batch of 1000 rendered rollouts is slow
     batch_size: int = 0
+    # threads that evaluate equal shards of failures + test set side by side, one compiled call
+    # each (one XLA call keeps about one core busy): 2 on a 2-core laptop for the vision tasks.
+    # The shard shape follows from this value, not from the machine, so results do not either.
+    workers: int = 1
 
     def validate(self, prefix: str) -> None:
         _positive(f"{prefix}.test_set_size", self.test_set_size)
         _positive(f"{prefix}.test_every", self.test_every)
+        _positive(f"{prefix}.workers", self.workers)
         if self.batch_size < 0:
             raise ConfigError(f"{prefix}.batch_size must be 0 (one batch) or a positive count, "
                               f"got {self.batch_size!r}")

@@ -114,15 +114,18 @@ class PolicyEvaluator:
     (the failures-only shape only if `failures_only_rounds`, else at its first use)."""
 
     def __init__(self, task, num_failures: int, num_test: int, batch_size: int = 0,
-                 failures_only_rounds: bool = True):
+                 failures_only_rounds: bool = True, workers: int = 1):
         from pipeline.compile import compile_in_background
 
         self.failure_level = float(task.failure_level)
         self.num_failures = num_failures
+        total = num_failures + num_test
+        self.workers = max(1, min(workers, total))
+        self.shard_size = -(-total // self.workers)  # the last shard is padded with phis[0]
         stats = _jitted_cost_statistics()
         costs_fn = _policy_costs_fn(task.name, batch_size)
         theta = np.zeros(task.theta_dim, np.float32)
-        jobs = {"costs": (costs_fn, (theta, np.zeros((num_failures + num_test, task.phi_dim), np.float32))),
+        jobs = {"costs": (costs_fn, (theta, np.zeros((self.shard_size, task.phi_dim), np.float32))),
                 "failure_stats": (stats, (np.zeros(num_failures, np.float32), self.failure_level)),
                 "test_stats": (stats, (np.zeros(num_test, np.float32), self.failure_level))}
         failure_job = {"failure_costs": (costs_fn, (theta, np.zeros((num_failures, task.phi_dim), np.float32)))}
@@ -148,9 +151,27 @@ class PolicyEvaluator:
         return "lapack_" in self._fn("costs").as_text()
 
     def costs(self, theta: np.ndarray, phis: np.ndarray, test_phis: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(costs of the failures (n,), costs of the test set (m,)) for policy `theta`."""
+        """(costs of the failures (n,), costs of the test set (m,)) for policy `theta`: `workers`
+        equal shards, side by side in threads (one after the other for a LAPACK task, see
+        blocks_xla_pool)."""
         all_phis = np.concatenate([np.asarray(phis, np.float32), np.asarray(test_phis, np.float32)])
-        costs = np.asarray(self._fn("costs")(np.asarray(theta, np.float32), all_phis))
+        total = all_phis.shape[0]
+        padding = np.repeat(all_phis[:1], self.workers * self.shard_size - total, axis=0)
+        shards = np.concatenate([all_phis, padding]).reshape(self.workers, self.shard_size, -1)
+        theta = np.asarray(theta, np.float32)
+        fn = self._fn("costs")
+
+        def shard_costs(shard):
+            return np.asarray(fn(theta, shard))
+
+        if self.workers == 1 or self.blocks_xla_pool:
+            parts = [shard_costs(shard) for shard in shards]
+        else:
+            from concurrent.futures import ThreadPoolExecutor
+
+            with ThreadPoolExecutor(self.workers, thread_name_prefix="radium-eval") as pool:
+                parts = list(pool.map(shard_costs, shards))
+        costs = np.concatenate(parts)[:total]
         return costs[:self.num_failures], costs[self.num_failures:]
 
     def failure_costs(self, theta: np.ndarray, phis: np.ndarray) -> np.ndarray:
@@ -251,7 +272,8 @@ def run_experiment(config: ExperimentConfig, run_id: str | None = None, console=
     failures_only_rounds = any(i % config.evaluation.test_every and i != config.rounds
                                for i in range(first_round, config.rounds + 1))
     evaluator = PolicyEvaluator(task, config.chains, test_phis.shape[0],  # compiles in background
-                                config.evaluation.batch_size, failures_only_rounds)
+                                config.evaluation.batch_size, failures_only_rounds,
+                                config.evaluation.workers)
     if checkpoint is None:
         state = Checkpoint(
             round_index=0, best_chain=0, initial={}, repaired={}, history=[],

@@ -85,9 +85,16 @@ def test_policy_evaluator_in_batches_equals_one_batch():
     phis = np.asarray(task.sample_phi(jax.random.key(1), 11))
     whole = PolicyEvaluator(task, num_failures=4, num_test=7)
     batched = PolicyEvaluator(task, num_failures=4, num_test=7, batch_size=3)  # 3 + 3 + 1 padded
-    for a, b in zip(whole.costs(theta, phis[:4], phis[4:]), batched.costs(theta, phis[:4], phis[4:])):
-        np.testing.assert_allclose(a, b, rtol=1e-5)
+    # 3 threads, shards of 4 (the last padded with one copy), each in batches of 3 + 1 padded
+    sharded = PolicyEvaluator(task, num_failures=4, num_test=7, batch_size=3, workers=3)
+    assert sharded.shard_size == 4
+    for evaluator in (batched, sharded):
+        for a, b in zip(whole.costs(theta, phis[:4], phis[4:]), evaluator.costs(theta, phis[:4], phis[4:])):
+            assert a.shape == b.shape
+            np.testing.assert_allclose(a, b, rtol=1e-5)
     np.testing.assert_allclose(batched.failure_costs(theta, phis[:4]), whole.failure_costs(theta, phis[:4]),
                                rtol=1e-5)
     with pytest.raises(ConfigError, match="evaluation.batch_size"):
         load_config("power14", ["evaluation.batch_size=-1"])
+    with pytest.raises(ConfigError, match="evaluation.workers must be > 0"):
+        load_config("power14", ["evaluation.workers=0"])
