@@ -25,8 +25,11 @@ from pipeline.runtime import configure_jax  # noqa: E402
 configure_jax(os.environ.get("RADIUM_JAX_CACHE_DIR") or ROOT / ".jax_cache")
 
 
-# Ray modules that get a worker (and a local Ray) of their own; the other Ray modules share one
-SEPARATE_RAY_MODULES = ("test_faults",)
+# Ray modules that get a worker (and a local Ray) of their own; the other Ray modules share one.
+# None now: on one worker the Ray modules share one local Ray and, in memory, the kernels of their
+# local power14 reference runs (the same chains and steps); on a shared CI host the suite's CPU
+# time, not its wall time on an idle machine, sets how long it takes.
+SEPARATE_RAY_MODULES: tuple[str, ...] = ()
 # modules that share a per-process cached fixture (bundle_helpers.tiny_search_bundle: a search3v5
 # run and its export, 30-45 s) run on one worker, so it is built once
 SHARED_FIXTURE_GROUPS = {"test_bundle_manifest": "search-bundle", "test_robotarium_bundle": "search-bundle"}
@@ -35,10 +38,10 @@ SHARED_FIXTURE_GROUPS = {"test_bundle_manifest": "search-bundle", "test_robotari
 def pytest_collection_modifyitems(config, items):
     """`make test` runs two pytest-xdist workers (`--dist loadgroup --no-loadscope-reorder`): the
     suite is compile-bound and one XLA compile keeps one core busy. Each module stays on one worker
-    (its module fixtures are built once). The Ray modules are the longest part: the fault tests
-    form one group and the other Ray modules another, scheduled first so that each worker starts
-    with one of them (each worker starts its own local Ray; the fault tests look only at their
-    own cluster's processes); the other modules follow in file order, to whichever worker is free."""
+    (its module fixtures are built once). The Ray modules are the longest part: they form one group
+    (SEPARATE_RAY_MODULES may split some off, each with its own local Ray; the fault tests look
+    only at their own cluster's processes), scheduled first; the other modules follow in file
+    order, to whichever worker is free."""
     ray_modules = {item.module.__name__ for item in items if "ray_cluster" in item.fixturenames}
 
     def group(module: str) -> str:
