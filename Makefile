@@ -88,7 +88,7 @@ bench: setup
 	$(PY) benchmarks/bench_render.py
 	$(PY) benchmarks/bench_vision.py
 	$(PY) benchmarks/bench_eval_batch.py
-	$(PY) benchmarks/bench_eval_workers.py
+	$(PY) benchmarks/bench_eval_batch.py --measure workers
 
 mlflow-ui: setup
 	MLFLOW_SERVER_ENABLE_JOB_EXECUTION=false $(VENV)/bin/mlflow ui --backend-store-uri sqlite:///mlflow.db \
