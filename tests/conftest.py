@@ -68,7 +68,7 @@ def isolated_project(tmp_path, monkeypatch):
 
 
 _GROUP_OF: dict[str, str] = {}  # test node id -> its xdist group (set at collection)
-_RAY_STARTED_HERE: list[bool] = []  # non-empty while a Ray started by ray_cluster is up
+_ray_started_here = False  # True while a Ray that ray_cluster started is up
 
 
 @pytest.fixture
@@ -77,20 +77,22 @@ def ray_cluster():
     fixed object store. Started on first use and shut down when the worker leaves the group
     (pytest_runtest_teardown below): an idle local Ray costs 1.6 s of CPU a minute, for the rest
     of the session otherwise. Executors leave a Ray they did not start alone."""
+    global _ray_started_here
     ray = pytest.importorskip("ray")
     if not ray.is_initialized():
         from pipeline.ray_executor import start_local_ray
 
         start_local_ray(2)
-        _RAY_STARTED_HERE.append(True)
+        _ray_started_here = True
     return ray
 
 
 @pytest.hookimpl(trylast=True)
 def pytest_runtest_teardown(item, nextitem):
+    global _ray_started_here
     leaving = nextitem is None or _GROUP_OF.get(nextitem.nodeid) != _GROUP_OF.get(item.nodeid)
-    if _RAY_STARTED_HERE and leaving:
+    if _ray_started_here and leaving:
         import ray
 
         ray.shutdown()
-        _RAY_STARTED_HERE.clear()
+        _ray_started_here = False
