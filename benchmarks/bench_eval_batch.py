@@ -30,6 +30,8 @@ sys.path.insert(0, str(ROOT))
 OUT = ROOT / "benchmarks" / "results" / "eval_batch.json"
 OUT_WORKERS = ROOT / "benchmarks" / "results" / "eval_workers.json"
 DEFAULT_TASKS = "highway,intersection,drone_static,grasp_box,highway_car"
+# per --measure: default tasks and repeats
+DEFAULTS = {"batch": (DEFAULT_TASKS, 2), "workers": ("highway,drone_static,power57", 3)}
 NUM_FAILURES = 4  # workers: the run's failure population rides along in the same call
 
 
@@ -64,7 +66,7 @@ def time_batch_sizes(name: str, samples: int, batch_sizes: list[int], repeats: i
     return rows
 
 
-def time_workers(name: str, samples: int, workers: list[int], repeats: int) -> list[dict]:
+def time_workers(name: str, num_test: int, workers: list[int], repeats: int) -> list[dict]:
     import jax
     import numpy as np
 
@@ -76,10 +78,10 @@ def time_workers(name: str, samples: int, workers: list[int], repeats: int) -> l
     batch_size = load_config(name).evaluation.batch_size
     k_theta, k_phi = jax.random.split(jax.random.PRNGKey(0))
     theta = np.asarray(task.init_theta(k_theta, 1)[0])
-    phis = np.asarray(task.sample_phi(k_phi, samples + NUM_FAILURES))
+    phis = np.asarray(task.sample_phi(k_phi, num_test + NUM_FAILURES))
     evaluators, first, costs = {}, {}, {}
     for w in workers:
-        evaluators[w] = PolicyEvaluator(task, NUM_FAILURES, samples, batch_size, False, w)
+        evaluators[w] = PolicyEvaluator(task, NUM_FAILURES, num_test, batch_size, False, w)
         t0 = time.perf_counter()
         costs[w] = np.concatenate(evaluators[w].costs(theta, phis[:NUM_FAILURES], phis[NUM_FAILURES:]))
         first[w] = time.perf_counter() - t0
@@ -93,7 +95,7 @@ def time_workers(name: str, samples: int, workers: list[int], repeats: int) -> l
     rows = []
     for w in workers:
         median = statistics.median(times[w])
-        rows.append({"task": name, "workers": w, "batch_size": batch_size, "rollouts": samples + NUM_FAILURES,
+        rows.append({"task": name, "workers": w, "batch_size": batch_size, "rollouts": num_test + NUM_FAILURES,
                      "median_s": median, "all_s": times[w], "ratio_to_first": median / base,
                      "first_call_s": first[w],
                      "max_abs_diff_to_first": float(np.max(np.abs(costs[w] - costs[workers[0]])))})
@@ -113,28 +115,28 @@ def save_rows(rows: list[dict], out: Path) -> None:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--measure", choices=("batch", "workers"), default="batch")
-    parser.add_argument("--tasks", default=None, help=f"default: {DEFAULT_TASKS} (batch), "
-                                                      "highway,drone_static,power57 (workers)")
+    parser.add_argument("--tasks", default=None, help="default: " + "; ".join(
+        f"{tasks} ({measure})" for measure, (tasks, _) in DEFAULTS.items()))
     parser.add_argument("--samples", type=int, default=64)
     parser.add_argument("--batch-sizes", default="0,16,4,1")
     parser.add_argument("--workers", default="1,2")
-    parser.add_argument("--repeats", type=int, default=None, help="default: 2 (batch), 3 (workers)")
+    parser.add_argument("--repeats", type=int, default=None, help="default: " + ", ".join(
+        f"{repeats} ({measure})" for measure, (_, repeats) in DEFAULTS.items()))
     args = parser.parse_args()
     from pipeline.runtime import configure_jax
 
     configure_jax()
+    default_tasks, default_repeats = DEFAULTS[args.measure]
+    tasks, repeats = (args.tasks or default_tasks).split(","), args.repeats or default_repeats
     if args.measure == "workers":
         workers = [int(w) for w in args.workers.split(",")]
-        tasks = (args.tasks or "highway,drone_static,power57").split(",")
-        rows = [r for name in tasks for r in time_workers(name, args.samples - NUM_FAILURES, workers,
-                                                          args.repeats or 3)]
+        rows = [r for name in tasks for r in time_workers(name, args.samples - NUM_FAILURES, workers, repeats)]
         save_rows(rows, OUT_WORKERS)
         for r in rows:
             print(f"{r['task']:14s} workers {r['workers']}: {r['median_s']:.3f} s ({r['ratio_to_first']:.2f}x)")
         return
-    args.tasks, args.repeats = args.tasks or DEFAULT_TASKS, args.repeats or 2
     sizes = [int(b) for b in args.batch_sizes.split(",")]
-    rows = [r for name in args.tasks.split(",") for r in time_batch_sizes(name, args.samples, sizes, args.repeats)]
+    rows = [r for name in tasks for r in time_batch_sizes(name, args.samples, sizes, repeats)]
     save_rows(rows, OUT)
     for r in rows:
         print(f"{r['task']:14s} batch {r['batch_size']:4d}: {r['s_per_rollout']:.4f} s per rollout")
