@@ -11,6 +11,7 @@ import contextlib
 import functools
 import secrets
 import signal
+import sys
 import threading
 import time
 from concurrent.futures import Future, ThreadPoolExecutor
@@ -465,7 +466,13 @@ def run_experiment(config: ExperimentConfig, run_id: str | None = None, console=
         raise Interrupted(run_id, config.task, state.round_index) from None
     finally:
         executor.close()
-        tracker.end(status)
+        try:
+            tracker.end(status)
+        except Exception as err:  # noqa: BLE001 - never hide the Ctrl-C and its RESUME= hint
+            if status != "KILLED":
+                raise
+            print(f"warning: could not mark MLflow run {tracker.run_id} KILLED ({err}); "
+                  f"the checkpoint is intact and --resume marks it RUNNING again", file=sys.stderr)
 
 
 @contextlib.contextmanager

@@ -6,16 +6,50 @@ with file artifacts under <project dir>/mlartifacts; nothing needs to be started
 
 from __future__ import annotations
 
+import contextlib
+import functools
 import math
+import signal
+import threading
 import time
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any, Callable, Iterator, Mapping
 
 from pipeline.runtime import project_dir
 
 
 def default_tracking_uri() -> str:
     return f"sqlite:///{project_dir() / 'mlflow.db'}"
+
+
+@contextlib.contextmanager
+def sigint_deferred() -> Iterator[None]:
+    """Hold a Ctrl-C until the block is done, then deliver it to the handler that was in place.
+
+    A KeyboardInterrupt inside an SQLite write can leave its connection holding the database lock
+    (MLflow rolls back on Exception, not on BaseException), and the run's final `set_terminated`
+    then fails with "database is locked" instead of marking the run KILLED. No-op off the main thread."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    held: list[tuple[int, Any]] = []
+    previous = signal.signal(signal.SIGINT, lambda signum, frame: held.append((signum, frame)))
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
+        if held and callable(previous):
+            previous(*held[0])
+        elif held and previous == signal.SIG_DFL:
+            signal.raise_signal(signal.SIGINT)
+
+
+def _uninterrupted(method: Callable) -> Callable:
+    @functools.wraps(method)
+    def wrapper(*args, **kwargs):
+        with sigint_deferred():
+            return method(*args, **kwargs)
+    return wrapper
 
 
 class NullTracker:
@@ -35,6 +69,7 @@ class NullTracker:
 class MlflowTracker:
     """One MLflow run, written through MlflowClient (no global fluent state)."""
 
+    @_uninterrupted
     def __init__(self, uri: str | None, experiment: str, run_name: str, tags: Mapping[str, str],
                  resume_run_id: str | None = None, parent_run_id: str | None = None):
         import mlflow
@@ -67,6 +102,7 @@ class MlflowTracker:
         run = self._client.create_run(self.experiment_id, run_name=run_name, tags=tags)
         self.run_id = run.info.run_id
 
+    @_uninterrupted
     def log_params(self, params: Mapping[str, Any]) -> None:
         from mlflow.entities import Param
 
@@ -74,6 +110,7 @@ class MlflowTracker:
         for i in range(0, len(items), 100):  # MLflow caps a batch at 100 params
             self._client.log_batch(self.run_id, params=items[i:i + 100])
 
+    @_uninterrupted
     def log_metrics(self, metrics: Mapping[str, float], step: int | None = None) -> None:
         from mlflow.entities import Metric
 
@@ -83,17 +120,21 @@ class MlflowTracker:
         for i in range(0, len(items), 1000):
             self._client.log_batch(self.run_id, metrics=items[i:i + 1000])
 
+    @_uninterrupted
     def set_tags(self, tags: Mapping[str, str]) -> None:
         from mlflow.entities import RunTag
 
         self._client.log_batch(self.run_id, tags=[RunTag(k, str(v)) for k, v in tags.items()])
 
+    @_uninterrupted
     def log_artifacts(self, folder: Path) -> None:
         self._client.log_artifacts(self.run_id, str(folder))
 
+    @_uninterrupted
     def end(self, status: str = "FINISHED") -> None:
         self._client.set_terminated(self.run_id, status=status)
 
+    @_uninterrupted
     def log_metric_rows(self, rows: list[tuple[Mapping[str, float], int]]) -> None:
         """Many steps' metrics in as few batches as MLflow allows (1000 values each)."""
         from mlflow.entities import Metric
@@ -104,6 +145,7 @@ class MlflowTracker:
         for i in range(0, len(items), 1000):
             self._client.log_batch(self.run_id, metrics=items[i:i + 1000])
 
+    @_uninterrupted
     def last_step(self, key: str) -> int:
         """The highest step logged for metric `key` (-1 if none): a resumed run skips those."""
         history = self._client.get_metric_history(self.run_id, key)

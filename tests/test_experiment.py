@@ -119,3 +119,29 @@ def test_every_method_runs(method, isolated_project):
     else:
         assert not np.array_equal(result.final_phis, phis0)
     assert not np.array_equal(result.final_theta, theta0[result.summary["final_policy_chain"]])
+
+
+def test_ctrl_c_during_an_mlflow_write_waits_for_the_write(tmp_path):
+    """A Ctrl-C inside an SQLite write could leave the connection holding the database lock, and
+    the run's `end("KILLED")` then failed with "database is locked" (seen in CI): the tracker
+    holds the signal until its write is done, then raises."""
+    import os
+    import signal
+
+    from pipeline.tracking import MlflowTracker
+
+    tracker = MlflowTracker(f"sqlite:///{tmp_path / 'mlflow.db'}", "ctrl-c", "run", {})
+    real_log_batch = tracker._client.log_batch
+
+    def log_batch_hit_by_ctrl_c(*args, **kwargs):
+        os.kill(os.getpid(), signal.SIGINT)  # delivered at once to the main thread's handler
+        return real_log_batch(*args, **kwargs)
+
+    tracker._client.log_batch = log_batch_hit_by_ctrl_c
+    with pytest.raises(KeyboardInterrupt):
+        tracker.log_metrics({"tau": 0.5}, step=1)
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
+    tracker.end("KILLED")
+    client = MlflowClient(tracking_uri=tracker.uri)
+    assert [m.step for m in client.get_metric_history(tracker.run_id, "tau")] == [1]
+    assert client.get_run(tracker.run_id).info.status == "KILLED"
