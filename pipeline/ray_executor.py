@@ -26,8 +26,8 @@ kernel (population, block size) compiles first; the others then load that kernel
 Faults: an actor that dies (killed, out of memory) is restarted by Ray (`ray.max_restarts`) and
 re-seeded by the driver with its chains' positions after the last completed round; the round is
 then run again with the same keys, so the result equals an undisturbed run's. Each actor knows
-the round its positions belong to, so a restarted actor (back at its constructor's positions) is
-detected rather than trusted. An exception inside an actor (the task's simulation raising) ends
+the round its positions belong to; a restarted actor holds none (its constructor takes only
+small arguments, the chains come with `ready` or the re-seed), so it is detected, never trusted. An exception inside an actor (the task's simulation raising) ends
 the run with ChainActorError naming the task, population, chains and round.
 """
 
@@ -105,6 +105,9 @@ class ChainStateLost(RuntimeError):
     """Raised by an actor whose chain positions are not those of the round the driver expects."""
 
 
+NO_STATE = -1  # the state round of an actor that holds no chains yet (just started or restarted)
+
+
 def chain_blocks(num_chains: int, chains_per_actor: int | str, cluster_cpus: float) -> list[tuple[int, int]]:
     """Contiguous [start, stop) chain blocks of one population, one per actor (see the module doc)."""
     if num_chains < 1:
@@ -163,8 +166,10 @@ class ChainActor:
     """A contiguous block of one population's chains and the jitted K-step update that moves them."""
 
     def __init__(self, task_name: str, method: Method, settings: RoundSettings, population: int,
-                 seed: int, chain_indices: Sequence[int], positions: np.ndarray, state_round: int,
-                 cache_dir: str, cpu: int | None = None):
+                 seed: int, chain_indices: Sequence[int], cache_dir: str, cpu: int | None = None):
+        # Only small arguments: Ray re-runs the constructor with them on a restart, and arguments
+        # that went through the object store may be gone by then (ray-project/ray#53727). The
+        # chains arrive with `ready`; a restarted actor holds none until the driver re-seeds it.
         start = time.perf_counter()
         self._cpu = cpu  # bound after start-up: while importing and tracing, any free core helps
         from pipeline.runtime import configure_jax
@@ -178,7 +183,7 @@ class ChainActor:
         self._population = population
         self._seed = seed
         self._indices = np.asarray(chain_indices, np.int64)
-        self.set_positions(positions, state_round)
+        self._positions, self._state_round = None, NO_STATE
         self._build_seconds = time.perf_counter() - start
 
     def set_positions(self, positions: np.ndarray, state_round: int) -> None:
@@ -203,8 +208,10 @@ class ChainActor:
         new_positions, logdensity, info = jax.device_get(out)
         return new_positions, logdensity, info, time.perf_counter() - start
 
-    def ready(self, others: np.ndarray) -> dict[str, float]:
-        """Compile (or load from the persistent cache) by running one discarded round on the real shapes."""
+    def ready(self, positions: np.ndarray, state_round: int, others: np.ndarray) -> dict[str, float]:
+        """Take the chains, then compile (or load from the persistent cache) by running one
+        discarded round on the real shapes."""
+        self.set_positions(positions, state_round)
         _, _, _, seconds = self._run(0, 1.0, True, others)
         pin_to_cpu(self._cpu)
         return {"build_seconds": self._build_seconds, "first_call_seconds": seconds}
@@ -213,8 +220,9 @@ class ChainActor:
                 others: np.ndarray):
         """Run round `round_index` from the state after `state_round` (ChainStateLost otherwise)."""
         if self._state_round != state_round:
-            raise ChainStateLost(f"chains {self._indices[0]}..{self._indices[-1]} hold the state of "
-                                 f"round {self._state_round}, not {state_round} (actor restarted?)")
+            held = "no state" if self._state_round == NO_STATE else f"the state of round {self._state_round}"
+            raise ChainStateLost(f"chains {self._indices[0]}..{self._indices[-1]} hold {held}, "
+                                 f"not that of round {state_round} (actor restarted?)")
         new_positions, logdensity, info, seconds = self._run(round_index, tau, stochastic, others)
         self._positions, self._state_round = np.asarray(new_positions), int(round_index)
         return (self._positions, np.asarray(logdensity), np.asarray(info.acceptance_rate),
@@ -303,8 +311,7 @@ class RayExecutor:
             self._actors[name] = [
                 ChainActor.options(**options).remote(
                     self._task_name, self._method, self._settings[name], pop_id, self._seed,
-                    list(range(a, b)), positions[name][a:b], int(state_round), self._cache_dir,
-                    cores[k % len(cores)] if pin and cores else None)
+                    list(range(a, b)), self._cache_dir, cores[k % len(cores)] if pin and cores else None)
                 for k, (a, b) in enumerate(self._blocks[name])]
         self.startup["pinned"] = float(bool(pin))
         self._shapes = shapes
@@ -314,11 +321,12 @@ class RayExecutor:
         for name in POPULATIONS:
             for actor, (a, b) in zip(self._actors[name], self._blocks[name]):
                 kernel = (name, b - a)
-                (followers if kernel in seen else leaders).append((name, actor))
+                (followers if kernel in seen else leaders).append((name, actor, positions[name][a:b]))
                 seen.add(kernel)
         reports = []
         for group in (leaders, followers):
-            refs = [actor.ready.remote(other[name]) for name, actor in group]
+            refs = [actor.ready.remote(chains, int(state_round), other[name])
+                    for name, actor, chains in group]
             reports += self._get(refs, "start-up", 0)
         self.startup.update({
             "actors": float(total), "actor_num_cpus": options["num_cpus"],
