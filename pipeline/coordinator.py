@@ -386,7 +386,8 @@ def run_experiment(config: ExperimentConfig, run_id: str | None = None, console=
 
             # Pipelined: round i+1's repair needs only round i's failures, so it is submitted as
             # soon as round i's prediction is back, and round i is evaluated in a thread while
-            # rounds i+1 runs; round i is checkpointed and logged once its evaluation is done.
+            # round i+1 runs; round i is checkpointed and logged once its evaluation is done,
+            # while round i+1's prediction runs (the executors' submit returns at once).
             thetas, phis = state.thetas, state.phis
             theta_logdensity, phi_logdensity = state.theta_logdensity, state.phi_logdensity
             # in-process kernels + a task whose cost calls LAPACK: no overlap (see blocks_xla_pool)
@@ -406,11 +407,13 @@ def run_experiment(config: ExperimentConfig, run_id: str | None = None, console=
                     _check_finite(task.name, "repair log-density", res.logdensity, i)
                     thetas, theta_logdensity = res.positions, res.logdensity
                     m.update(_population_metrics("repair", res))
+                # round i's prediction is in flight while round i-1 is checkpointed and logged
+                predicting = executor.submit("predict", i, tau, predict_noise, thetas) if method.predict else None
                 if unfinished is not None:
                     finish(*unfinished)
                     unfinished = None
                 if method.predict:
-                    res = executor.advance("predict", i, tau, predict_noise, thetas)
+                    res = executor.result(predicting)
                     _check_finite(task.name, "failure log-density", res.logdensity, i)
                     phis, phi_logdensity = res.positions, res.logdensity
                     m.update(_population_metrics("predict", res))

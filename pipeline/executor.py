@@ -120,6 +120,7 @@ class LocalExecutor:
                         for name, pop_id in POPULATIONS.items()}
         self._updates: dict = {}  # compiled for the current shapes by set_populations
         self._positions: dict[str, np.ndarray] = {}
+        self._kernel_thread = None  # runs submitted updates, so that each one's time is its own
 
     def set_populations(self, thetas: np.ndarray, phis: np.ndarray, state_round: int = 0) -> None:
         self._positions = {"repair": np.asarray(thetas, np.float32),
@@ -142,25 +143,34 @@ class LocalExecutor:
 
     def submit(self, population: str, round_index: int, tau: float, stochastic: bool,
                others: np.ndarray):
-        """Dispatch the compiled update (JAX runs it asynchronously) and return its outputs."""
+        """Start the compiled update in the kernel thread and return at once; the caller may
+        checkpoint and log meanwhile without that time counting as the update's."""
+        from concurrent.futures import ThreadPoolExecutor
+
+        import jax
+
+        update = self._updates[population]
         positions = self._positions[population]
         keys = round_keys(self._seed, POPULATIONS[population], np.arange(positions.shape[0]),
                           round_index)
-        start = time.perf_counter()
-        out = self._updates[population](keys, positions, np.asarray(others, np.float32),
-                                        np.float32(tau), np.bool_(stochastic))
-        return population, start, out
+        args = (keys, positions, np.asarray(others, np.float32), np.float32(tau), np.bool_(stochastic))
+
+        def run():
+            start = time.perf_counter()
+            out = jax.device_get(update(*args))
+            return out, time.perf_counter() - start
+
+        if self._kernel_thread is None:
+            self._kernel_thread = ThreadPoolExecutor(max_workers=1, thread_name_prefix="radium-kernel")
+        return population, self._kernel_thread.submit(run)
 
     def advance(self, population: str, round_index: int, tau: float, stochastic: bool,
                 others: np.ndarray) -> PopulationResult:
         return self.result(self.submit(population, round_index, tau, stochastic, others))
 
     def result(self, handle) -> PopulationResult:
-        import jax
-
-        population, start, out = handle
-        new_positions, logdensity, info = jax.device_get(out)
-        elapsed = time.perf_counter() - start
+        population, future = handle
+        (new_positions, logdensity, info), elapsed = future.result()
         self._positions[population] = np.asarray(new_positions)
         return PopulationResult(
             positions=np.asarray(new_positions), logdensity=np.asarray(logdensity),
@@ -170,6 +180,9 @@ class LocalExecutor:
 
     def close(self) -> None:
         self._updates.clear()
+        if self._kernel_thread is not None:
+            self._kernel_thread.shutdown(wait=False, cancel_futures=True)
+            self._kernel_thread = None
 
 
 def prepare_executor(name: str, ray_config=None) -> None:
