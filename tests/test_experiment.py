@@ -138,9 +138,14 @@ def test_ctrl_c_during_an_mlflow_write_waits_for_the_write(tmp_path):
         return real_log_batch(*args, **kwargs)
 
     tracker._client.log_batch = log_batch_hit_by_ctrl_c
-    with pytest.raises(KeyboardInterrupt):
-        tracker.log_metrics({"tau": 0.5}, step=1)
-    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
+    # a driver's handler (an xdist worker ignores SIGINT, and an ignored Ctrl-C stays ignored)
+    previous = signal.signal(signal.SIGINT, signal.default_int_handler)
+    try:
+        with pytest.raises(KeyboardInterrupt):
+            tracker.log_metrics({"tau": 0.5}, step=1)
+        assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
+    finally:
+        signal.signal(signal.SIGINT, previous)
     tracker.end("KILLED")
     client = MlflowClient(tracking_uri=tracker.uri)
     assert [m.step for m in client.get_metric_history(tracker.run_id, "tau")] == [1]
