@@ -27,8 +27,9 @@ Faults: an actor that dies (killed, out of memory) is restarted by Ray (`ray.max
 re-seeded by the driver with its chains' positions after the last completed round; the round is
 then run again with the same keys, so the result equals an undisturbed run's. Each actor knows
 the round its positions belong to; a restarted actor holds none (its constructor takes only
-small arguments, the chains come with `ready` or the re-seed), so it is detected, never trusted. An exception inside an actor (the task's simulation raising) ends
-the run with ChainActorError naming the task, population, chains and round.
+small arguments, the chains come with `ready` or the re-seed), so it is detected, never
+trusted. An exception inside an actor (the task's simulation raising) ends the run with
+ChainActorError naming the task, population, chains and round.
 """
 
 from __future__ import annotations
