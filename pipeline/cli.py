@@ -71,6 +71,9 @@ def build_parser() -> argparse.ArgumentParser:
     pretrain.add_argument("--quick", action="store_true", help="a tiny run (seconds), for checks")
     pretrain.add_argument("--out", help="weights file (default: envs/weights/<task>.npz)")
     pretrain.add_argument("--no-tracking", action="store_true", help="do not log to MLflow")
+    pretrain.add_argument("--check", action="store_true",
+                          help="train into a temporary file (or --out) and compare its theta with "
+                               "the shipped envs/weights/<task>.npz; exit 1 unless equal bit for bit")
     render = sub.add_parser("render", help="a PNG of what a vision task's policy sees (theta0, "
                                             "one prior sample of phi)")
     render.add_argument("task", help="a vision task, e.g. highway")
@@ -84,18 +87,30 @@ def _pretrain(args) -> int:
     from pathlib import Path
 
     from envs.registry import UnknownTaskError
+    from envs.weights import weights_path
     from pipeline.pretrain import run_pretrain
 
+    check = weights_path(args.task) if args.check else None
+    if check is not None and not check.is_file():
+        print(f"error: --check: task {args.task!r} ships no weights file ({check})", file=sys.stderr)
+        return 2
     try:
         info = run_pretrain(args.task, seed=args.seed, quick=args.quick,
                             out=Path(args.out) if args.out else None,
-                            tracking=not args.no_tracking)
+                            tracking=not args.no_tracking, check=check)
     except UnknownTaskError as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
     shown = {k: v for k, v in info.items() if not isinstance(v, (list, dict))}
     print("\n".join(f"{k}: {v}" for k, v in sorted(shown.items())))
-    return 0
+    if check is None:
+        return 0
+    result = info["check"]
+    print("check: " + ", ".join(f"{k} {v}" for k, v in result.items()))
+    print(f"check: {'reproduced' if result['reproduced'] else 'NOT reproduced'}: the trained theta "
+          f"{'equals' if result['reproduced'] else 'differs from'} {check} "
+          f"({result.get('differing_entries', '?')} of {result.get('entries', '?')} entries differ)")
+    return 0 if result["reproduced"] else 1
 
 
 def _render(args) -> int:

@@ -2,6 +2,7 @@
 
 Why: theta0 must be reproducible. The task family's `pretrain` (envs/<family>/pretrain.py) does
 the training; this writes envs/weights/<task>.npz atomically and logs the run to MLflow.
+`--check` trains into a temporary file instead and compares it with the shipped one.
 """
 
 from __future__ import annotations
@@ -16,9 +17,33 @@ import jax
 import numpy as np
 
 
+def compare_theta0(trained: Path, reference: Path) -> dict:
+    """How a freshly trained weights file's theta differs from a reference file's (the shipped
+    one): `reproduced` is True only when every float32 is equal, bit for bit."""
+    with np.load(trained, allow_pickle=False) as a, np.load(reference, allow_pickle=False) as b:
+        for name, data in (("trained", a), ("reference", b)):
+            if "theta" not in data:
+                raise ValueError(f"{trained if name == 'trained' else reference}: no array 'theta' "
+                                 f"(found {sorted(data)})")
+        new, old = np.asarray(a["theta"], np.float32), np.asarray(b["theta"], np.float32)
+        ref_info = json.loads(str(b["info"])) if "info" in b else {}
+    if new.shape != old.shape:
+        return {"reproduced": False, "reference": str(reference),
+                "reason": f"theta shape {new.shape} != reference {old.shape}"}
+    diff = np.abs(new.astype(np.float64) - old.astype(np.float64))
+    same = new.view(np.uint32) == old.view(np.uint32)
+    return {"reproduced": bool(same.all()), "reference": str(reference),
+            "differing_entries": int((~same).sum()), "entries": int(new.size),
+            "max_abs_diff": float(diff.max()), "l2_diff": float(np.sqrt((diff ** 2).sum())),
+            "reference_failure_rate": ref_info.get("failure_rate", ref_info.get("test_failure_rate"))}
+
+
 def run_pretrain(task_name: str, seed: int = 0, quick: bool = False, out: Path | None = None,
-                 tracking: bool = True, tracking_uri: str | None = None) -> dict:
-    """Train, check the result is finite and of the task's size, save, log. Returns the info."""
+                 tracking: bool = True, tracking_uri: str | None = None,
+                 check: Path | None = None) -> dict:
+    """Train, check the result is finite and of the task's size, save, log. Returns the info.
+    With `check` (a reference weights file), nothing is written to `out` unless it is given: the
+    result goes to a temporary file, is compared with `check`, and info["check"] says how."""
     from envs.registry import pretrainer
     from envs.weights import save_theta0, weights_path
     from pipeline.runtime import configure_jax
@@ -26,6 +51,13 @@ def run_pretrain(task_name: str, seed: int = 0, quick: bool = False, out: Path |
 
     configure_jax()
     train = pretrainer(task_name)
+    if check is not None:
+        check = Path(check)
+        if not check.is_file():
+            raise FileNotFoundError(f"--check: no reference weights file {check}")
+    scratch = tempfile.TemporaryDirectory(prefix="radium-pretrain-") if check and not out else None
+    if scratch is not None:
+        out = Path(scratch.name) / f"{task_name}.npz"
     tracker = make_tracker(tracking, tracking_uri or default_tracking_uri(), "radium-pretrain",
                            f"pretrain-{task_name}-seed{seed}{'-quick' if quick else ''}",
                            tags={"task": task_name})
@@ -42,6 +74,9 @@ def run_pretrain(task_name: str, seed: int = 0, quick: bool = False, out: Path |
         info = dict(info, task=task_name, seed=seed, quick=quick, size=int(theta.size),
                     seconds=round(time.perf_counter() - start, 1))
         path = save_theta0(out or weights_path(task_name), theta, info)
+        if check is not None:
+            info["check"] = compare_theta0(path, check)
+            tracker.set_tags({"reproduced": str(info["check"]["reproduced"]).lower()})
         tracker.log_metrics({k: float(v) for k, v in info.items()
                              if isinstance(v, (int, float)) and not isinstance(v, bool)}, step=0)
         with tempfile.TemporaryDirectory() as tmp:
@@ -49,6 +84,8 @@ def run_pretrain(task_name: str, seed: int = 0, quick: bool = False, out: Path |
             shutil.copy(path, Path(tmp) / path.name)
             tracker.log_artifacts(Path(tmp))
         status = "FINISHED"
-        return dict(info, path=str(path))
+        return dict(info, path=None if scratch else str(path))
     finally:
         tracker.end(status)
+        if scratch is not None:
+            scratch.cleanup()

@@ -162,3 +162,28 @@ def test_theta0_files(tmp_path, monkeypatch):
     assert make_highway_task("highway_car").theta_dim == 8_366
     with pytest.raises(ValueError):
         make_highway_task("highway", theta0=np.zeros(7, np.float32))
+
+
+def test_make_pretrain_check_compares_with_the_shipped_file(tmp_path, monkeypatch, capsys):
+    """`make pretrain CHECK=1`: retrains into a temporary file, leaves the shipped file alone and
+    reports whether theta is reproduced bit for bit (quick highway_car: deterministic on CPU)."""
+    from pipeline.cli import main
+    from pipeline.pretrain import compare_theta0
+    monkeypatch.setattr(weights, "WEIGHTS_DIR", tmp_path)
+    shipped = weights.weights_path("highway_car")
+    args = ["pretrain", "highway_car", "--quick", "--no-tracking"]
+    assert main(args + ["--check"]) == 2                      # nothing shipped to compare with
+    assert "ships no weights file" in capsys.readouterr().err and not shipped.exists()
+    assert main(args) == 0 and shipped.is_file()
+    before = shipped.read_bytes()
+    assert main(args + ["--check"]) == 0
+    out = capsys.readouterr().out
+    assert "check: reproduced" in out and "(0 of 8366 entries differ)" in out
+    assert shipped.read_bytes() == before and sorted(p.name for p in tmp_path.iterdir()) == [shipped.name]
+
+    theta, info = weights.load_theta0("highway_car", 8_366)
+    theta[100] = np.nextafter(theta[100], np.float32(np.inf))  # one ulp
+    weights.save_theta0(tmp_path / "moved.npz", theta, info)
+    result = compare_theta0(tmp_path / "moved.npz", shipped)
+    assert not result["reproduced"] and result["differing_entries"] == 1
+    assert 0 < result["max_abs_diff"] < 1e-6
