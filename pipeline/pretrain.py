@@ -21,10 +21,9 @@ def compare_theta0(trained: Path, reference: Path) -> dict:
     """How a freshly trained weights file's theta differs from a reference file's (the shipped
     one): `reproduced` is True only when every float32 is equal, bit for bit."""
     with np.load(trained, allow_pickle=False) as a, np.load(reference, allow_pickle=False) as b:
-        for name, data in (("trained", a), ("reference", b)):
+        for path, data in ((trained, a), (reference, b)):
             if "theta" not in data:
-                raise ValueError(f"{trained if name == 'trained' else reference}: no array 'theta' "
-                                 f"(found {sorted(data)})")
+                raise ValueError(f"{path}: no array 'theta' (found {sorted(data)})")
         new, old = np.asarray(a["theta"], np.float32), np.asarray(b["theta"], np.float32)
         ref_info = json.loads(str(b["info"])) if "info" in b else {}
     if new.shape != old.shape:
