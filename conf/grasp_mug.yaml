@@ -6,7 +6,8 @@
 # step 1e-3 (theta) / 1e-3 (phi), gradient clip 1.0 (default), no quenching (quench_dps_only:
 # engine default true), L = 10 for MALA / RMH with L_dp = L_ep = L (spec 1.4). Rounds x steps:
 # 5 x 10 from the published figure's project (grasping_0.003-predict-repair-5x10; the run
-# script has 5 x 5). Tempering: the grasp scripts use the engine default (none) -> null.
+# script has 5 x 5). Tempering: the research grasp schedule is 1 - exp(-40 (t + 0.1)), on by
+# default (spec 1.8); our loop has no offset, so alpha = 40 alone (tau >= 0.9997 from round 1).
 # Cost: one rollout (render + U-Net) is ~0.01-0.015 s forward / ~0.06 s with its gradient on
 # this 2-core machine under load (jit, after a 4-9 s / 23-30 s compile); a round costs
 # 2 x 5 chains x 10 steps gradient rollouts (~6 s); a 1000-sample test evaluation costs 1000
@@ -21,7 +22,7 @@ steps_per_round: 10   # K
 chains: 5             # n, per population
 quench_rounds: 0      # n_q (research grasp script: no quenching)
 quench_dps_only: true # engine default (the grasp script passes nothing)
-tempering_alpha: null # research grasp: no tempering schedule
+tempering_alpha: 40.0 # tau_i = 1 - exp(-alpha i / N) (research: 1 - exp(-40 (i / N + 0.1)))
 repair:               # theta: the U-Net's weights
   step_size: 1.0e-3
   grad_clip: 1.0
