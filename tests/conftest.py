@@ -3,8 +3,11 @@ folder, small configs.
 
 The suite is compile-bound (small configs, many kernels): XLA's LLVM backend optimisations are
 off for tests (measured on a test subset, cold cache: 156 s -> 95 s; the renderer's gradient
-kernels 3x faster to compile). Results are the same computations, only less optimised code;
-benchmarks and experiments compile fully. RADIUM_TEST_FULL_XLA=1 keeps the default flags.
+kernels 3x faster to compile), and so are XLA:CPU's newer MLIR fusion emitters (the classic
+emitters compile the reduced highway_car gradient in 13 s instead of 21 s; the whole suite, cold
+cache, fresh clone: 1061 s -> 789 s wall, 1540 s -> 1111 s user CPU). Results are the same
+computations, only less optimised code; benchmarks and experiments compile with XLA's defaults.
+RADIUM_TEST_FULL_XLA=1 keeps the default flags.
 """
 
 from __future__ import annotations
@@ -12,7 +15,8 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
-TEST_XLA_FLAGS = "--xla_backend_optimization_level=0 --xla_llvm_disable_expensive_passes=true"
+TEST_XLA_FLAGS = ("--xla_backend_optimization_level=0 --xla_llvm_disable_expensive_passes=true "
+                  "--xla_cpu_use_fusion_emitters=false")
 if os.environ.get("RADIUM_TEST_FULL_XLA") != "1":  # before JAX is imported; Ray actors inherit it
     os.environ["XLA_FLAGS"] = f"{os.environ.get('XLA_FLAGS', '')} {TEST_XLA_FLAGS}".strip()
 
