@@ -7,7 +7,10 @@ field and what is allowed, before any work starts.
 from __future__ import annotations
 
 import argparse
+import contextlib
+import signal
 import sys
+import threading
 
 from pipeline.config import EXECUTOR_NAMES, METHOD_NAMES, ConfigError, load_config
 
@@ -228,7 +231,30 @@ def _sweep(args, overrides) -> int:
     return 0
 
 
+@contextlib.contextmanager
+def sigterm_as_ctrl_c():
+    """SIGTERM (`kill`, `timeout`, a stopped RayJob or Kubernetes pod) ends a command the way
+    Ctrl-C does: actors stopped, MLflow run KILLED, a resumable checkpoint, exit status 130. It
+    re-raises SIGINT, so whatever handles Ctrl-C at that moment handles it (an MLflow write holds
+    it). Not where Ctrl-C is ignored (a background job): there SIGTERM must still end the process."""
+    if (threading.current_thread() is not threading.main_thread()
+            or signal.getsignal(signal.SIGINT) is signal.SIG_IGN
+            or signal.getsignal(signal.SIGTERM) is not signal.SIG_DFL):
+        yield
+        return
+    previous = signal.signal(signal.SIGTERM, lambda signum, frame: signal.raise_signal(signal.SIGINT))
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+
+
 def main(argv: list[str] | None = None) -> int:
+    with sigterm_as_ctrl_c():
+        return _main(argv)
+
+
+def _main(argv: list[str] | None) -> int:
     parser = build_parser()
     # key=value overrides may come after options too (`experiment power57 --seed 3 rounds=5`),
     # which a plain nargs="*" positional does not accept: collect those leftovers here.

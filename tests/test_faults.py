@@ -199,6 +199,22 @@ def test_killed_actor_ctrl_c_killed_driver_then_resume(ray_cluster, tmp_path, mo
     assert_same_run(_result_from(run_dir, summary), reference)
 
 
+def test_sigterm_ends_a_run_like_ctrl_c(ray_cluster, tmp_path):
+    """`kill`, `timeout` or a stopped RayJob send SIGTERM: the driver stops as on Ctrl-C, exit 130
+    naming RESUME=<run_id>, the MLflow run KILLED, the checkpoint left to resume (in-process
+    executor: the kernels of the resume above, from the compilation cache)."""
+    root = tmp_path / "runs" / "power14_slow"
+    driver = _start_driver(tmp_path, "power14", *FAULT, "task=power14_slow", "executor=local")
+    run_dir = _wait_for_round(lambda: _only_run_dir(root), 1)
+    driver.send_signal(signal.SIGTERM)
+    _, stderr = driver.communicate(timeout=60)
+    assert driver.returncode == 130, stderr[-2000:]
+    assert f"RESUME={run_dir.name}" in stderr
+    _, run = _mlflow_run(tmp_path, run_dir.name)
+    assert run.info.status == "KILLED"
+    assert 1 <= _checkpoint_round(run_dir) < ROUNDS and not (run_dir / "summary.json").exists()
+
+
 def test_resume_refuses_what_would_change_the_result(project, reference):
     with pytest.raises(CheckpointError, match="already finished"):
         resume_experiment(reference.run_id, task="power14")
