@@ -5,10 +5,10 @@ The suite is compile-bound (small configs, many kernels): XLA's LLVM backend opt
 off for tests (measured on a test subset, cold cache: 156 s -> 95 s; the renderer's gradient
 kernels 3x faster to compile), and so are XLA:CPU's newer MLIR fusion emitters (the classic
 emitters compile the reduced highway_car gradient in 13 s instead of 21 s; the whole suite, cold
-cache, fresh clone: 1061 s -> 789 s wall, 1540 s -> 1111 s user CPU). Results are the same
+cache, one clone: 1061 s -> 789 s wall, 1540 s -> 1111 s user CPU). Results are the same
 computations, only less optimised code; benchmarks and experiments compile with XLA's defaults
 (at full optimisation the classic emitters ran the full highway gradient 1.55x slower: 4.13 s
-against 2.66 s a call, for a compile 107 s -> 86 s).
+against 2.66 s a call, for a compile 107 s -> 86 s; one run each, beside a sweep).
 RADIUM_TEST_FULL_XLA=1 keeps the default flags.
 """
 

@@ -201,8 +201,8 @@ def test_killed_actor_ctrl_c_killed_driver_then_resume(ray_cluster, tmp_path, mo
 
 def test_sigterm_ends_a_run_like_ctrl_c(ray_cluster, tmp_path):
     """`kill`, `timeout` or a stopped RayJob send SIGTERM: the driver stops as on Ctrl-C, exit 130
-    naming RESUME=<run_id>, the MLflow run KILLED, the checkpoint left to resume (in-process
-    executor: the kernels of the resume above, from the compilation cache)."""
+    naming RESUME=<run_id>, the MLflow run KILLED, a completed round's checkpoint left behind (that
+    resuming one works is the test above's). In-process executor: cheap on a warm compilation cache."""
     root = tmp_path / "runs" / "power14_slow"
     driver = _start_driver(tmp_path, "power14", *FAULT, "task=power14_slow", "executor=local")
     run_dir = _wait_for_round(lambda: _only_run_dir(root), 1)
