@@ -68,6 +68,31 @@ def test_conv_gradient_by_patches_equals_xlas(stride, shape):
         np.testing.assert_allclose(g, want, rtol=1e-4, atol=1e-5)
 
 
+@pytest.mark.parametrize("stride,shape", [(1, (4, 5, 3)), (2, (5, 4, 2))])
+def test_conv_transpose_gradient_by_hand_equals_xlas(stride, shape):
+    """conv_transpose2d's hand-written reverse pass against XLA's own gradient of the transposed
+    convolution, batched and inside a scan, on a non-square input with Cin != Cout."""
+    from envs.policies.nets import _conv_transpose_by_xla
+
+    x = jax.random.normal(jax.random.PRNGKey(8), (3,) + shape)
+    w = jax.random.normal(jax.random.PRNGKey(9), (5, 5, shape[2], 4))
+    out_shape = _conv_transpose_by_xla(x[0], w, stride).shape
+    probe = jax.random.normal(jax.random.PRNGKey(10), (3,) + out_shape)
+
+    def loss(conv):
+        def f(x, w):
+            def step(acc, xp):
+                return acc + jnp.sum(jnp.tanh(conv(xp[0], w)) * xp[1]), None
+            return jax.lax.scan(step, 0.0, (x, probe))[0]
+        return jax.jit(jax.value_and_grad(f, argnums=(0, 1)))(x, w)
+
+    ours = loss(lambda a, b: conv_transpose2d(a, b, jnp.zeros(4), stride))
+    xla = loss(lambda a, b: _conv_transpose_by_xla(a, b, stride))
+    np.testing.assert_allclose(ours[0], xla[0], rtol=1e-5)
+    for g, want in zip(ours[1], xla[1]):
+        np.testing.assert_allclose(g, want, rtol=1e-4, atol=1e-5)
+
+
 def test_conv_transpose_size_rule_and_adjoint():
     # PyTorch: out = (in - 1) s + k + output_padding; conv_transpose is the adjoint of conv
     x = jax.random.normal(jax.random.PRNGKey(2), (3, 3, 2))

@@ -80,10 +80,45 @@ _conv_valid.defvjp(_conv_valid_fwd, _conv_valid_bwd)
 def conv_transpose2d(x: Array, w: Array, b: Array, stride: int, output_padding: int = 0) -> Array:
     """x: (H, W, Cin), w: (k, k, Cin, Cout) -> ((H-1) s + k + p, ..., Cout), PyTorch's size rule
     (the `output_padding` rows and columns at the far edge get the bias only, as in PyTorch)."""
-    y = jax.lax.conv_transpose(x[None], w, (stride, stride), "VALID", dimension_numbers=_DIMS)[0]
+    y = _conv_transpose_valid(x, w, stride)
     if output_padding:
         y = jnp.pad(y, ((0, output_padding), (0, output_padding), (0, 0)))
     return y + b
+
+
+def _conv_transpose_by_xla(x: Array, w: Array, stride: int) -> Array:
+    return jax.lax.conv_transpose(x[None], w, (stride, stride), "VALID", dimension_numbers=_DIMS)[0]
+
+
+@functools.partial(jax.custom_vjp, nondiff_argnums=(2,))
+def _conv_transpose_valid(x: Array, w: Array, stride: int) -> Array:
+    """XLA's transposed convolution forward; its reverse pass by hand (a conv and a matmul).
+
+    Why: XLA:CPU differentiates a transposed convolution through slow dilated convolutions. The
+    U-Net's 11 x 11 x 64 -> 29 x 29 x 32 decoder took 14-19 ms for its gradient that way and
+    8 ms this way, the whole U-Net gradient 33 -> 15 ms (benchmarks/bench_vision.py)."""
+    return _conv_transpose_by_xla(x, w, stride)
+
+
+def _conv_transpose_valid_fwd(x, w, stride):
+    return _conv_transpose_by_xla(x, w, stride), (x, w)
+
+
+def _conv_transpose_valid_bwd(stride, residuals, cotangent):
+    """y[s i + d] += x[i] @ w[k-1-d]: dx is the strided conv of the cotangent with the flipped,
+    in/out-swapped kernel; dw[k-1-d] = sum_i x[i]^T g[s i + d] over the cotangent's patches."""
+    x, w = residuals
+    k, (h, wd, cin) = w.shape[0], x.shape
+    flipped = w[::-1, ::-1]
+    dx = _conv_by_xla(cotangent, jnp.swapaxes(flipped, 2, 3), stride)
+    cols = jnp.stack([cotangent[di:di + stride * (h - 1) + 1:stride,
+                                dj:dj + stride * (wd - 1) + 1:stride]
+                      for di in range(k) for dj in range(k)], axis=2)  # (h, wd, k*k, Cout)
+    d_flipped = (x.reshape(h * wd, cin).T @ cols.reshape(h * wd, -1)).reshape(cin, k, k, -1)
+    return dx, jnp.transpose(d_flipped, (1, 2, 0, 3))[::-1, ::-1]
+
+
+_conv_transpose_valid.defvjp(_conv_transpose_valid_fwd, _conv_transpose_valid_bwd)
 
 
 def _uniform_init(key, shape, fan_in: int) -> Array:
