@@ -85,11 +85,10 @@ def run_sweep(task: str, methods: Sequence[str], seeds: Sequence[int],
               overrides: Sequence[str] = (), address: str | None = None, console=None,
               tags: dict[str, str] | None = None) -> SweepResult:
     """Run the grid; `tags` go on the parent MLflow run (a study names itself there)."""
-    import pandas as pd
     import ray
     from rich.console import Console
 
-    from hardware_export.atomic import atomic_path, write_json
+    from hardware_export.atomic import write_json
     from pipeline.coordinator import new_run_id, run_dir_for
     from pipeline.runtime import configure_jax
     from pipeline.ray_executor import _driver_cache_dir, actor_env_vars, ensure_ray
@@ -115,11 +114,14 @@ def run_sweep(task: str, methods: Sequence[str], seeds: Sequence[int],
     start = time.perf_counter()
     status = "FAILED"
     pending = {}
+    cells: list[dict[str, Any]] = []
+    about = {"sweep_id": sweep_id, "task": task, "methods": list(methods), "seeds": list(seeds),
+             "overrides": list(overrides), "cells_total": len(configs),
+             "mlflow_parent_run_id": parent.run_id}
     try:
         for config in configs:
             run_id = f"{sweep_id}-{config.method}-s{config.seed}"
             pending[remote.remote(config.to_dict(), run_id)] = (config, run_id)
-        cells = []
         while pending:
             done, _ = ray.wait(list(pending), num_returns=1)
             config, run_id = pending.pop(done[0])
@@ -148,17 +150,8 @@ def run_sweep(task: str, methods: Sequence[str], seeds: Sequence[int],
                           f"FR {row['test_failure_rate']:.3f}, mean {row['test_mean_cost']:.3f}, "
                           f"p99 {row['test_p99_cost']:.3f} ({row['wall_time_seconds']:.0f} s)",
                           highlight=False)
-        cells.sort(key=lambda r: (list(methods).index(r["method"]), r["seed"]))
-        table = results_table(cells, methods)
-        sweep_dir.mkdir(parents=True, exist_ok=True)
-        with atomic_path(sweep_dir / "cells.csv") as tmp:
-            pd.DataFrame(cells).to_csv(tmp, index=False)
-        with atomic_path(sweep_dir / "results.csv") as tmp:
-            pd.DataFrame(table).to_csv(tmp, index=False)
-        write_json(sweep_dir / "sweep.json", {
-            "sweep_id": sweep_id, "task": task, "methods": list(methods), "seeds": list(seeds),
-            "overrides": list(overrides), "wall_time_seconds": time.perf_counter() - start,
-            "mlflow_parent_run_id": parent.run_id, "results": table})
+            table = write_tables(sweep_dir, cells, methods, {
+                **about, "wall_time_seconds": time.perf_counter() - start})
         parent.log_metrics({f"{row['method']}/{key}": value for row in table
                             for key, value in row.items() if key not in ("method", "seeds")})
         parent.log_metrics({"sweep/wall_time_seconds": time.perf_counter() - start})
@@ -170,6 +163,10 @@ def run_sweep(task: str, methods: Sequence[str], seeds: Sequence[int],
         status = "KILLED"
         for ref in pending:
             ray.cancel(ref, force=True)
+        if cells:
+            console.print(f"sweep interrupted after {len(cells)} of {len(configs)} cells; their "
+                          f"table is in {sweep_dir}/results.csv (sweep.json: complete false)",
+                          highlight=False)
         raise
     finally:
         parent.end(status)
@@ -177,11 +174,38 @@ def run_sweep(task: str, methods: Sequence[str], seeds: Sequence[int],
             ray.shutdown()
 
 
+def write_tables(sweep_dir: Path, cells: list[dict[str, Any]], methods: Sequence[str],
+                 about: dict[str, Any]) -> list[dict[str, Any]]:
+    """cells.csv, results.csv and sweep.json of the cells done so far, each written atomically.
+
+    Why: the driver rewrites them after every finished cell, so a sweep stopped after hours
+    (Ctrl-C, SIGTERM, a lost driver) keeps the table of what it finished; sweep.json says
+    whether the grid is complete (`cells_done` of `cells_total`)."""
+    import pandas as pd
+
+    from hardware_export.atomic import atomic_path, write_json
+
+    cells.sort(key=lambda r: (list(methods).index(r["method"]), r["seed"]))
+    table = results_table(cells, methods)
+    sweep_dir.mkdir(parents=True, exist_ok=True)
+    with atomic_path(sweep_dir / "cells.csv") as tmp:
+        pd.DataFrame(cells).to_csv(tmp, index=False)
+    with atomic_path(sweep_dir / "results.csv") as tmp:
+        pd.DataFrame(table).to_csv(tmp, index=False)
+    write_json(sweep_dir / "sweep.json", {
+        **about, "cells_done": len(cells),
+        "complete": len(cells) == about.get("cells_total", len(cells)), "results": table})
+    return table
+
+
 def results_table(cells: list[dict[str, Any]], methods: Sequence[str]) -> list[dict[str, Any]]:
-    """Per method: mean and (sample, ddof=1) std over seeds of the test metrics."""
+    """Per method with at least one cell: mean and (sample, ddof=1) std over its seeds of the
+    test metrics."""
     table = []
     for method in methods:
         rows = [c for c in cells if c["method"] == method]
+        if not rows:
+            continue
         out: dict[str, Any] = {"method": method, "seeds": len(rows)}
         for key in [f"test_{k}" for k in TABLE_METRICS] + ["predicted_failures",
                                                            "failure_mean_pairwise_distance"]:
