@@ -95,8 +95,8 @@ def _conv_transpose_valid(x: Array, w: Array, stride: int) -> Array:
     """XLA's transposed convolution forward; its reverse pass by hand (a conv and a matmul).
 
     Why: XLA:CPU differentiates a transposed convolution through slow dilated convolutions. The
-    U-Net's 11 x 11 x 64 -> 29 x 29 x 32 decoder took 14-19 ms for its gradient that way and
-    8 ms this way, the whole U-Net gradient 33 -> 15 ms (benchmarks/bench_vision.py)."""
+    U-Net's 11 x 11 x 64 -> 29 x 29 x 32 decoder took 14-19 ms for its gradient that way and 8 ms
+    this way (one loaded machine); the grasp tasks' value_and_grad runs 0.54-0.56x (docs/vision.md)."""
     return _conv_transpose_by_xla(x, w, stride)
 
 
