@@ -44,6 +44,22 @@ def test_conv_matches_direct_sum():
     np.testing.assert_allclose(y[1, 1], direct, rtol=1e-5)
 
 
+def _assert_same_scan_gradients(ours, xla, x, w, probe):
+    """value_and_grad w.r.t. (x, w) of sum_t <tanh(conv(x_t, w)), probe_t> over a scan, with
+    conv = ours and conv = xla: equal values and gradients."""
+    def value_and_grads(conv):
+        def f(x, w):
+            def step(acc, xp):
+                return acc + jnp.sum(jnp.tanh(conv(xp[0], w)) * xp[1]), None
+            return jax.lax.scan(step, 0.0, (x, probe))[0]
+        return jax.jit(jax.value_and_grad(f, argnums=(0, 1)))(x, w)
+
+    got, want = value_and_grads(ours), value_and_grads(xla)
+    np.testing.assert_allclose(got[0], want[0], rtol=1e-5)
+    for g, expected in zip(got[1], want[1]):
+        np.testing.assert_allclose(g, expected, rtol=1e-4, atol=1e-5)
+
+
 @pytest.mark.parametrize("stride,shape", [(1, (9, 8, 3)), (2, (11, 10, 2))])
 def test_conv_gradient_by_patches_equals_xlas(stride, shape):
     """conv2d's custom reverse pass (a patch matrix product) against XLA's own conv gradient,
@@ -53,19 +69,8 @@ def test_conv_gradient_by_patches_equals_xlas(stride, shape):
     x = jax.random.normal(jax.random.PRNGKey(5), (3,) + shape)
     w = jax.random.normal(jax.random.PRNGKey(6), (3, 3, shape[2], 4))
     probe = jax.random.normal(jax.random.PRNGKey(7), (3,) + conv2d(x[0], w, 0.0, stride).shape)
-
-    def loss(conv):
-        def f(x, w):
-            def step(acc, xp):
-                return acc + jnp.sum(jnp.tanh(conv(xp[0], w)) * xp[1]), None
-            return jax.lax.scan(step, 0.0, (x, probe))[0]
-        return jax.jit(jax.value_and_grad(f, argnums=(0, 1)))(x, w)
-
-    ours = loss(lambda a, b: conv2d(a, b, jnp.zeros(4), stride))
-    xla = loss(lambda a, b: _conv_by_xla(a, b, stride))
-    np.testing.assert_allclose(ours[0], xla[0], rtol=1e-5)
-    for g, want in zip(ours[1], xla[1]):
-        np.testing.assert_allclose(g, want, rtol=1e-4, atol=1e-5)
+    _assert_same_scan_gradients(lambda a, b: conv2d(a, b, jnp.zeros(4), stride),
+                                lambda a, b: _conv_by_xla(a, b, stride), x, w, probe)
 
 
 @pytest.mark.parametrize("stride,shape", [(1, (4, 5, 3)), (2, (5, 4, 2))])
@@ -78,19 +83,8 @@ def test_conv_transpose_gradient_by_hand_equals_xlas(stride, shape):
     w = jax.random.normal(jax.random.PRNGKey(9), (5, 5, shape[2], 4))
     out_shape = _conv_transpose_by_xla(x[0], w, stride).shape
     probe = jax.random.normal(jax.random.PRNGKey(10), (3,) + out_shape)
-
-    def loss(conv):
-        def f(x, w):
-            def step(acc, xp):
-                return acc + jnp.sum(jnp.tanh(conv(xp[0], w)) * xp[1]), None
-            return jax.lax.scan(step, 0.0, (x, probe))[0]
-        return jax.jit(jax.value_and_grad(f, argnums=(0, 1)))(x, w)
-
-    ours = loss(lambda a, b: conv_transpose2d(a, b, jnp.zeros(4), stride))
-    xla = loss(lambda a, b: _conv_transpose_by_xla(a, b, stride))
-    np.testing.assert_allclose(ours[0], xla[0], rtol=1e-5)
-    for g, want in zip(ours[1], xla[1]):
-        np.testing.assert_allclose(g, want, rtol=1e-4, atol=1e-5)
+    _assert_same_scan_gradients(lambda a, b: conv_transpose2d(a, b, jnp.zeros(4), stride),
+                                lambda a, b: _conv_transpose_by_xla(a, b, stride), x, w, probe)
 
 
 def test_conv_transpose_size_rule_and_adjoint():
