@@ -5,7 +5,8 @@ process, XLA on one core), so a 2-core laptop runs two cells at a time and a clu
 it has CPUs. A cell records what it would log (tracking.RecordingTracker) and returns it with its
 summary; the driver alone writes MLflow: one parent run for the sweep and a nested run per cell,
 and a table of the test metrics (mean and std over seeds, per method) to the parent run and to
-runs/<task>/sweep-<id>/results.csv. A cell whose worker dies is retried by Ray and resumes from
+runs/<task>/sweep-<id>/results.csv (rewritten after every finished cell, so a stopped sweep keeps
+the table of its finished cells). A cell whose worker dies is retried by Ray and resumes from
 its own checkpoint.
 """
 
