@@ -40,7 +40,7 @@ def time_batch_sizes(name: str, samples: int, batch_sizes: list[int], repeats: i
     import numpy as np
 
     from envs import make_task
-    from pipeline.coordinator import _policy_costs_fn
+    from pipeline.evaluator import policy_costs_fn
 
     task = make_task(name)
     k_theta, k_phi = jax.random.split(jax.random.PRNGKey(0))
@@ -48,7 +48,7 @@ def time_batch_sizes(name: str, samples: int, batch_sizes: list[int], repeats: i
     phis = np.asarray(task.sample_phi(k_phi, samples))
     rows, reference = [], None
     for b in batch_sizes:
-        fn = _policy_costs_fn(name, b)
+        fn = policy_costs_fn(name, b)
         t0 = time.perf_counter()
         costs = np.asarray(jax.block_until_ready(fn(theta, phis)))
         first = time.perf_counter() - t0
@@ -72,7 +72,7 @@ def time_workers(name: str, num_test: int, workers: list[int], repeats: int) -> 
 
     from envs import make_task
     from pipeline.config import load_config
-    from pipeline.coordinator import PolicyEvaluator
+    from pipeline.evaluator import PolicyEvaluator
 
     task = make_task(name)
     batch_size = load_config(name).evaluation.batch_size

@@ -288,7 +288,7 @@ def _main(argv: list[str] | None) -> int:
     if args.no_progress:
         overrides.append("output.progress=false")
     from pipeline.checkpoint import CheckpointError
-    from pipeline.coordinator import Interrupted
+    from pipeline.interrupts import Interrupted
 
     if args.resume:
         if args.method is not None or args.seed is not None or args.config is not None:

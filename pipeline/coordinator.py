@@ -2,17 +2,15 @@
 
 Per round it computes tau and the quench flags, asks the executor to repair (against the current
 failures) and then predict (against the new policies), tests the current best policy, and logs.
-It is the only writer of MLflow and of the run folder.
+It is the only writer of MLflow and of the run folder. The evaluation kernels live in
+`pipeline.evaluator`, the Ctrl-C handling in `pipeline.interrupts`.
 """
 
 from __future__ import annotations
 
 import contextlib
-import functools
 import secrets
-import signal
 import sys
-import threading
 import time
 from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass
@@ -22,11 +20,9 @@ from typing import Any
 import numpy as np
 
 from pipeline.config import ExperimentConfig
+from pipeline.evaluator import PolicyEvaluator, check_finite
+from pipeline.interrupts import Interrupted, interrupt_guard
 from pipeline.runtime import configure_jax, project_dir
-
-
-class SimulationError(RuntimeError):
-    """A task produced a non-finite value where the task contract promises a finite one."""
 
 
 @dataclass
@@ -54,16 +50,6 @@ def round_settings(config: ExperimentConfig):
     return {"repair": make(config.repair), "predict": make(config.predict)}
 
 
-def metrics_dict(stats) -> dict[str, Any]:
-    """The summary.json form of radium_core.evaluation.CostStatistics."""
-    return {"failure_rate": float(stats.failure_rate),
-            "failure_rate_ci": [float(stats.failure_rate_ci_low), float(stats.failure_rate_ci_high)],
-            "failure_count": int(stats.failure_count),
-            "mean_cost": float(stats.mean_cost), "p99_cost": float(stats.p99_cost),
-            "max_cost": float(stats.max_cost), "min_cost": float(stats.min_cost),
-            "std_cost": float(stats.std_cost)}
-
-
 def _prefixed(prefix: str, m: dict[str, Any]) -> dict[str, float]:
     out = {}
     for k, v in m.items():
@@ -72,129 +58,6 @@ def _prefixed(prefix: str, m: dict[str, Any]) -> dict[str, float]:
         else:
             out[f"{prefix}/{k}"] = v
     return out
-
-
-@functools.lru_cache(maxsize=16)
-def _policy_costs_fn(task_name: str, batch_size: int = 0):
-    """jit((theta, phis: (m, dp)) -> J(theta, phis): (m,)), in batches of `batch_size` rollouts
-    (a lax.map over them; the last is padded with copies of phis[0]), or one batch if 0."""
-    import jax
-    import jax.numpy as jnp
-
-    from envs import make_task
-
-    task = make_task(task_name)
-
-    def batch_costs(theta, phis):
-        return task.cost_batch(jnp.broadcast_to(theta, (phis.shape[0], theta.shape[-1])), phis)
-
-    def costs(theta, phis):
-        m = phis.shape[0]
-        if batch_size == 0 or m <= batch_size:
-            return batch_costs(theta, phis)
-        num_batches = -(-m // batch_size)
-        pad = jnp.broadcast_to(phis[:1], (num_batches * batch_size - m, phis.shape[1]))
-        batches = jnp.concatenate([phis, pad]).reshape(num_batches, batch_size, phis.shape[1])
-        return jax.lax.map(lambda b: batch_costs(theta, b), batches).reshape(-1)[:m]
-
-    return jax.jit(costs)
-
-
-@functools.lru_cache(maxsize=1)
-def _jitted_cost_statistics():
-    import jax
-
-    from radium_core.evaluation import cost_statistics
-
-    return jax.jit(cost_statistics, static_argnums=1)
-
-
-class PolicyEvaluator:
-    """J(theta, phi_j) of one policy against the failures + test set, or the failures alone (two
-    fixed shapes), and the cost statistics of each part; compiled in the background at creation
-    (the failures-only shape only if `failures_only_rounds`, else at its first use)."""
-
-    def __init__(self, task, num_failures: int, num_test: int, batch_size: int = 0,
-                 failures_only_rounds: bool = True, workers: int = 1):
-        from pipeline.compile import compile_in_background
-
-        self.failure_level = float(task.failure_level)
-        self.num_failures = num_failures
-        total = num_failures + num_test
-        self.workers = max(1, min(workers, total))
-        self.shard_size = -(-total // self.workers)  # the last shard is padded with phis[0]
-        stats = _jitted_cost_statistics()
-        costs_fn = _policy_costs_fn(task.name, batch_size)
-        theta = np.zeros(task.theta_dim, np.float32)
-        jobs = {"costs": (costs_fn, (theta, np.zeros((self.shard_size, task.phi_dim), np.float32))),
-                "failure_stats": (stats, (np.zeros(num_failures, np.float32), self.failure_level)),
-                "test_stats": (stats, (np.zeros(num_test, np.float32), self.failure_level))}
-        failure_job = {"failure_costs": (costs_fn, (theta, np.zeros((num_failures, task.phi_dim), np.float32)))}
-        if failures_only_rounds:
-            jobs.update(failure_job)
-        self._compiled = compile_in_background(jobs)
-        self._deferred = {} if failures_only_rounds else failure_job
-
-    def _fn(self, name: str):
-        if name in self._deferred:
-            from pipeline.compile import compiled
-
-            fn, args = self._deferred[name]
-            return compiled(fn, *args)
-        return self._compiled[name].result()
-
-    @functools.cached_property
-    def blocks_xla_pool(self) -> bool:
-        """True if the task's compiled cost calls LAPACK (eigh, svd, ...). On jaxlib 0.10 such a
-        custom call waits inside XLA:CPU's intra-op pool for its own sub-tasks, so two running
-        at once in one process can take every pool thread and deadlock (2 cores: measured with
-        a batched eigvalsh). Such tasks get no evaluation next to the in-process kernels."""
-        return "lapack_" in self._fn("costs").as_text()
-
-    def costs(self, theta: np.ndarray, phis: np.ndarray, test_phis: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(costs of the failures (n,), costs of the test set (m,)) for policy `theta`: `workers`
-        equal shards, side by side in threads (one after the other for a LAPACK task, see
-        blocks_xla_pool)."""
-        all_phis = np.concatenate([np.asarray(phis, np.float32), np.asarray(test_phis, np.float32)])
-        total = all_phis.shape[0]
-        padding = np.repeat(all_phis[:1], self.workers * self.shard_size - total, axis=0)
-        shards = np.concatenate([all_phis, padding]).reshape(self.workers, self.shard_size, -1)
-        theta = np.asarray(theta, np.float32)
-        fn = self._fn("costs")
-
-        def shard_costs(shard):
-            return np.asarray(fn(theta, shard))
-
-        if self.workers == 1 or self.blocks_xla_pool:
-            parts = [shard_costs(shard) for shard in shards]
-        else:
-            from concurrent.futures import ThreadPoolExecutor
-
-            with ThreadPoolExecutor(self.workers, thread_name_prefix="radium-eval") as pool:
-                parts = list(pool.map(shard_costs, shards))
-        costs = np.concatenate(parts)[:total]
-        return costs[:self.num_failures], costs[self.num_failures:]
-
-    def failure_costs(self, theta: np.ndarray, phis: np.ndarray) -> np.ndarray:
-        """Costs of the failures (n,) alone: rounds that report no test figures, and the final
-        failure set, skip the test set (for a vision task, minutes of rendering)."""
-        return np.asarray(self._fn("failure_costs")(np.asarray(theta, np.float32),
-                                                    np.asarray(phis, np.float32)))
-
-    def statistics(self, costs: np.ndarray, part: str) -> dict:
-        """metrics_dict of `costs` for part 'failure' or 'test' (host numbers)."""
-        import jax
-
-        stats = jax.device_get(self._fn(f"{part}_stats")(np.asarray(costs, np.float32)))
-        return metrics_dict(stats)
-
-
-def _check_finite(task_name: str, what: str, values: np.ndarray, round_index: int) -> None:
-    bad = ~np.isfinite(values)
-    if bad.any():
-        idx = np.flatnonzero(bad)[:5].tolist()
-        raise SimulationError(f"task {task_name}: non-finite {what} at round {round_index} "
-                              f"(entries {idx}); the task's cost and priors must stay finite")
 
 
 def run_dir_for(config: ExperimentConfig, run_id: str) -> Path:
@@ -319,7 +182,7 @@ def run_experiment(config: ExperimentConfig, run_id: str | None = None, console=
                              if isinstance(v, (int, float))}, step=state.round_index)
         if checkpoint is None:
             _, initial_costs = evaluator.costs(state.thetas[0], state.phis, test_phis)
-            _check_finite(task.name, "test-set cost of the initial policy", initial_costs, 0)
+            check_finite(task.name, "test-set cost of the initial policy", initial_costs, 0)
             state.initial = state.repaired = evaluator.statistics(initial_costs, "test")
             save(0)
             tracker.log_metrics(_prefixed("test", state.initial), step=0)
@@ -357,7 +220,7 @@ def run_experiment(config: ExperimentConfig, run_id: str | None = None, console=
                 out = _prefixed("predicted", evaluator.statistics(failure_costs, "failure"))
                 repaired = None
                 if with_test:
-                    _check_finite(task.name, "test-set cost", test_costs, i)
+                    check_finite(task.name, "test-set cost", test_costs, i)
                     repaired = evaluator.statistics(test_costs, "test")
                     out.update(_prefixed("test", repaired))
                 out["time/evaluation_seconds"] = time.perf_counter() - eval_start
@@ -404,7 +267,7 @@ def run_experiment(config: ExperimentConfig, run_id: str | None = None, console=
                 if method.repair:
                     res = executor.result(pending)
                     pending = None
-                    _check_finite(task.name, "repair log-density", res.logdensity, i)
+                    check_finite(task.name, "repair log-density", res.logdensity, i)
                     thetas, theta_logdensity = res.positions, res.logdensity
                     m.update(_population_metrics("repair", res))
                 # round i's prediction is in flight while round i-1 is checkpointed and logged
@@ -414,7 +277,7 @@ def run_experiment(config: ExperimentConfig, run_id: str | None = None, console=
                     unfinished = None
                 if method.predict:
                     res = executor.result(predicting)
-                    _check_finite(task.name, "failure log-density", res.logdensity, i)
+                    check_finite(task.name, "failure log-density", res.logdensity, i)
                     phis, phi_logdensity = res.positions, res.logdensity
                     m.update(_population_metrics("predict", res))
                 best = int(np.argmax(theta_logdensity)) if method.repair else 0
@@ -476,37 +339,6 @@ def run_experiment(config: ExperimentConfig, run_id: str | None = None, console=
                 raise
             print(f"warning: could not mark MLflow run {tracker.run_id} KILLED ({err}); "
                   f"the checkpoint is intact and --resume marks it RUNNING again", file=sys.stderr)
-
-
-@contextlib.contextmanager
-def interrupt_guard():
-    """Ctrl-C during the round loop: the usual KeyboardInterrupt at once, and the event set so
-    the loop raises again at its next round boundary, in case a library call swallowed the first
-    one (a run must never ignore Ctrl-C). A no-op off the main thread or under a custom handler."""
-    event = threading.Event()
-    previous = signal.getsignal(signal.SIGINT)
-    if threading.current_thread() is not threading.main_thread() or previous is not signal.default_int_handler:
-        yield event
-        return
-
-    def handler(signum, frame):
-        event.set()
-        raise KeyboardInterrupt
-
-    signal.signal(signal.SIGINT, handler)
-    try:
-        yield event
-    finally:
-        signal.signal(signal.SIGINT, previous)
-
-
-class Interrupted(KeyboardInterrupt):
-    """Ctrl-C during a run: the actors are stopped and the last completed round is checkpointed."""
-
-    def __init__(self, run_id: str, task: str, round_index: int):
-        super().__init__(f"run {run_id} interrupted after round {round_index}; continue it with "
-                         f"`make experiment TASK={task} RESUME={run_id}`")
-        self.run_id, self.task, self.round_index = run_id, task, round_index
 
 
 def _population_metrics(prefix: str, res) -> dict[str, float]:

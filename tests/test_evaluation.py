@@ -77,7 +77,7 @@ def test_policy_evaluator_in_batches_equals_one_batch():
     """evaluation.batch_size loops over batches (the last one padded); the costs are unchanged."""
     from envs import make_task
     from pipeline.config import ConfigError, load_config
-    from pipeline.coordinator import PolicyEvaluator
+    from pipeline.evaluator import PolicyEvaluator
     from toy_task import register_toy_task
 
     task = make_task(register_toy_task())
