@@ -27,6 +27,7 @@ help:
 	@echo "make experiment TASK=power57    run RADIUM (METHOD=r1|r0|gd_a|gd_r|l2c SEED=0 EXECUTOR=ray|local ARGS='rounds=5')"
 	@echo "make experiment TASK=power57 RESUME=<run_id>   continue an interrupted run from its last round"
 	@echo "make sweep TASK=power14 METHODS=r1,r0,gd_a,gd_r,l2c SEEDS=0,1,2,3   the method x seed grid on Ray"
+	@echo "make sweep TASK=power14 RESUME=<sweep_id>   continue an interrupted sweep"
 	@echo "make study PROFILE=laptop       the comparison study (conf/study.yaml: PROFILE=paper|laptop|smoke) + docs/results.md"
 	@echo "make study PROFILE=laptop STUDY=<id>   go on with an interrupted study (its missing tasks)"
 	@echo "make study-report STUDY=<id>    rebuild a study's figures and tables from MLflow"
@@ -57,7 +58,7 @@ experiment: setup
 		$(if $(EXECUTOR),--executor $(EXECUTOR)) $(ARGS)
 
 sweep: setup
-	$(PY) -m pipeline sweep $(TASK) --methods $(METHODS) --seeds $(SEEDS) $(ARGS)
+	$(PY) -m pipeline sweep $(TASK) $(if $(RESUME),--resume $(RESUME),--methods $(METHODS) --seeds $(SEEDS) $(ARGS))
 
 study: setup
 	$(PY) -m pipeline study --profile $(PROFILE) $(if $(TASKS),--tasks $(TASKS)) \

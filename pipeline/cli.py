@@ -40,10 +40,13 @@ def build_parser() -> argparse.ArgumentParser:
     sweep.add_argument("task", help="task name, e.g. power14")
     sweep.add_argument("overrides", nargs="*", metavar="key=value",
                        help="config overrides applied to every cell")
-    sweep.add_argument("--methods", default=",".join(m for m in METHOD_NAMES if m != "ula"),
-                       help="comma-separated methods (default: %(default)s)")
-    sweep.add_argument("--seeds", default="0,1,2,3", help="comma-separated seeds (default: %(default)s)")
+    sweep.add_argument("--methods", help="comma-separated methods (default: "
+                                         f"{','.join(m for m in METHOD_NAMES if m != 'ula')})")
+    sweep.add_argument("--seeds", help="comma-separated seeds (default: 0,1,2,3)")
     sweep.add_argument("--address", help="a running Ray cluster (default: $RAY_ADDRESS, else local)")
+    sweep.add_argument("--resume", metavar="SWEEP_ID",
+                       help="continue the interrupted sweep runs/TASK/SWEEP_ID with its own grid "
+                            "and overrides: finished cells are kept, the others continue")
     study = sub.add_parser("study", help="the comparison study of conf/study.yaml: a sweep per "
                                           "task, then figures and tables (docs/results.md)")
     study.add_argument("--profile", default="paper",
@@ -215,8 +218,20 @@ def _sweep(args, overrides) -> int:
     from pipeline.sweep import parse_list, run_sweep
 
     try:
-        methods = parse_list("--methods", args.methods, METHOD_NAMES)
-        seeds = parse_list("--seeds", args.seeds, kind=int)
+        if args.resume:
+            given = [name for name, value in (("--methods", args.methods), ("--seeds", args.seeds),
+                                              ("key=value overrides", overrides)) if value]
+            if given:
+                raise ConfigError(f"--resume continues a sweep with its own grid and overrides: "
+                                  f"no {', '.join(given)}")
+            from pipeline.sweep import load_sweep_record
+
+            record = load_sweep_record(args.task, args.resume)
+            methods, seeds, overrides = record["methods"], record["seeds"], record["overrides"]
+        else:
+            methods = parse_list("--methods", args.methods or ",".join(
+                m for m in METHOD_NAMES if m != "ula"), METHOD_NAMES)
+            seeds = parse_list("--seeds", args.seeds or "0,1,2,3", kind=int)
         from pipeline.sweep import cell_configs
 
         cell_configs(args.task, methods, seeds, overrides)  # every cell valid before Ray starts
@@ -224,7 +239,7 @@ def _sweep(args, overrides) -> int:
         print(f"error: {err}", file=sys.stderr)
         return 2
     try:
-        run_sweep(args.task, methods, seeds, overrides, address=args.address)
+        run_sweep(args.task, methods, seeds, overrides, address=args.address, resume=args.resume)
     except KeyboardInterrupt:
         print("sweep interrupted; finished cells keep their run folders", file=sys.stderr)
         return 130

@@ -158,12 +158,14 @@ def run_experiment(config: ExperimentConfig, run_id: str | None = None, console=
               "radium.run_id": run_id, "executor": config.executor},
         resume_run_id=state.mlflow_run_id if checkpoint is not None else None)
     state.mlflow_run_id = tracker.run_id
-    if checkpoint is None:
+    # a sweep cell's recorder starts empty even when the cell resumes: it must record all of it
+    record_all = checkpoint is None or getattr(tracker, "starts_empty", False)
+    if record_all:
         tracker.log_params({**config.flat_params(), "task.theta_dim": task.theta_dim,
                             "task.phi_dim": task.phi_dim, "task.failure_level": task.failure_level,
                             **{f"method.{k}": v for k, v in method._asdict().items()},
                             "sample_budget": config.rounds * config.steps_per_round * config.chains})
-    else:
+    if checkpoint is not None:
         tracker.set_tags({"resumed_from_round": str(state.round_index), "executor": config.executor})
     executor = make_executor(config.executor, task, method, round_settings(config), config.seed,
                              ray_config=config.ray)
@@ -187,6 +189,8 @@ def run_experiment(config: ExperimentConfig, run_id: str | None = None, console=
             save(0)
             tracker.log_metrics(_prefixed("test", state.initial), step=0)
         else:  # rounds checkpointed but not logged before the interruption
+            if record_all:
+                tracker.log_metrics(_prefixed("test", state.initial), step=0)
             logged = tracker.last_step("tau")
             for row in state.history:
                 if row["round"] > logged:

@@ -7,11 +7,14 @@ summary; the driver alone writes MLflow: one parent run for the sweep and a nest
 and a table of the test metrics (mean and std over seeds, per method) to the parent run and to
 runs/<task>/sweep-<id>/results.csv (rewritten after every finished cell, so a stopped sweep keeps
 the table of its finished cells). A cell whose worker dies is retried by Ray and resumes from
-its own checkpoint.
+its own checkpoint. `--resume <sweep_id>` continues a stopped sweep: finished cells are kept
+(a finished cell the driver had not logged yet left its record in <sweep dir>/unlogged/), the
+others continue from their checkpoints or start, into the same parent run and table.
 """
 
 from __future__ import annotations
 
+import json
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -22,6 +25,8 @@ import numpy as np
 from pipeline.config import METHOD_NAMES, ConfigError, ExperimentConfig, load_config
 
 TABLE_METRICS = ("failure_rate", "mean_cost", "p99_cost", "max_cost")
+PENDING_RECORDS = "unlogged"  # <sweep dir>/unlogged/<cell run id>.json: a finished cell's MLflow
+# data, kept until the driver has logged it (a sweep resumed after Ctrl-C logs what is left here)
 
 
 @dataclass
@@ -59,8 +64,9 @@ def cell_configs(task: str, methods: Sequence[str], seeds: Sequence[int],
             for m in methods for s in seeds]
 
 
-def _run_cell(config_dict: dict, run_id: str) -> dict:
+def _run_cell(config_dict: dict, run_id: str, record_file: str) -> dict:
     """One cell, inside a Ray worker: run (or resume, after a retry) and return plain data."""
+    from hardware_export.atomic import write_json
     from pipeline.checkpoint import CHECKPOINT_FILE
     from pipeline.config import config_from_dict
     from pipeline.coordinator import resume_experiment, run_dir_for, run_experiment
@@ -79,40 +85,118 @@ def _run_cell(config_dict: dict, run_id: str) -> dict:
                                    tracker=recorder)
     else:
         result = run_experiment(config, run_id=run_id, console=quiet, tracker=recorder)
+    write_json(Path(record_file), recorder.to_dict())  # for a driver that may be gone by now
     return {"summary": result.summary, "record": recorder}
+
+
+def _log_cell(config: ExperimentConfig, run_id: str, summary: dict[str, Any], record,
+              parent_run_id: str, sweep_id: str, record_file: Path) -> None:
+    """The driver's part of a finished cell: its nested MLflow run (the cell's recorded params,
+    metrics and artifacts replayed), and summary.json saying where that run is."""
+    from hardware_export.atomic import write_json
+    from pipeline.tracking import MlflowTracker
+
+    experiment = config.tracking.experiment or f"radium-{config.task}"
+    child = MlflowTracker(config.tracking.uri, experiment, run_id,
+                          tags={"task": config.task, "method": config.method,
+                                "seed": str(config.seed), "radium.run_id": run_id,
+                                "radium.sweep_id": sweep_id, "executor": "local"},
+                          parent_run_id=parent_run_id)
+    summary["mlflow"] = {"tracking_uri": child.uri, "experiment": experiment,
+                         "experiment_id": child.experiment_id, "run_id": child.run_id,
+                         "parent_run_id": parent_run_id}
+    run_dir = Path(summary["run_dir"])
+    write_json(run_dir / "summary.json", summary)
+    record.replay(child)
+    record_file.unlink(missing_ok=True)
+
+
+def _finished_cell(config: ExperimentConfig, run_id: str, parent_run_id: str | None,
+                   sweep_id: str, record_file: Path, console) -> dict[str, Any] | None:
+    """A resumed sweep's cell that finished before the interruption: its summary (logged to
+    MLflow now from the record it left if the driver had not), or None if it has to run."""
+    from pipeline.coordinator import run_dir_for
+    from pipeline.tracking import RecordingTracker
+
+    run_dir = run_dir_for(config, run_id)
+    if not (run_dir / "summary.json").exists():
+        return None
+    summary = json.loads((run_dir / "summary.json").read_text())
+    if parent_run_id and (summary.get("mlflow") or {}).get("parent_run_id") != parent_run_id:
+        if record_file.exists():
+            record = RecordingTracker.from_dict(json.loads(record_file.read_text()))
+            _log_cell(config, run_id, summary, record, parent_run_id, sweep_id, record_file)
+        else:
+            console.print(f"{run_id} finished but left no {record_file}: its nested MLflow run "
+                          f"is missing (its run folder is complete)", highlight=False)
+    return summary
+
+
+def load_sweep_record(task: str, sweep_id: str) -> dict[str, Any]:
+    """sweep.json of runs/<task>/<sweep_id>/ (what `--resume` continues), checked."""
+    import json
+
+    from pipeline.coordinator import run_dir_for
+
+    path = run_dir_for(load_config(task), sweep_id) / "sweep.json"
+    if not path.exists():
+        raise ConfigError(f"--resume: no sweep {sweep_id!r} of task {task}: {path} does not exist")
+    record = json.loads(path.read_text())
+    if record.get("task") != task:
+        raise ConfigError(f"--resume: sweep {sweep_id} is of task {record.get('task')!r}, not {task!r}")
+    return record
+
+
+def cell_row(config: ExperimentConfig, run_id: str, summary: dict[str, Any]) -> dict[str, Any]:
+    """One line of cells.csv: a finished cell's identity and test metrics, from its summary."""
+    return {"method": config.method, "seed": config.seed, "run_id": run_id,
+            "mlflow_run_id": (summary.get("mlflow") or {}).get("run_id"),
+            "wall_time_seconds": summary["wall_time_seconds"],
+            "predicted_failures": summary["failure_set"]["failures"],
+            "failure_mean_pairwise_distance": summary["failure_set"]["mean_pairwise_distance"],
+            **{f"initial_{k}": summary["initial"][k] for k in TABLE_METRICS},
+            **{f"test_{k}": summary["repaired"][k] for k in TABLE_METRICS}}
 
 
 def run_sweep(task: str, methods: Sequence[str], seeds: Sequence[int],
               overrides: Sequence[str] = (), address: str | None = None, console=None,
-              tags: dict[str, str] | None = None) -> SweepResult:
-    """Run the grid; `tags` go on the parent MLflow run (a study names itself there)."""
+              tags: dict[str, str] | None = None, resume: str | None = None) -> SweepResult:
+    """Run the grid; `tags` go on the parent MLflow run (a study names itself there).
+
+    resume: the id of an interrupted sweep of `task`. Its own grid and overrides run (the
+    arguments here are ignored): finished cells are kept, unfinished ones continue from their
+    checkpoints, into the same parent MLflow run and the same table."""
     import ray
     from rich.console import Console
 
-    from hardware_export.atomic import write_json
     from pipeline.coordinator import new_run_id, run_dir_for
     from pipeline.runtime import configure_jax
     from pipeline.ray_executor import _driver_cache_dir, actor_env_vars, ensure_ray
-    from pipeline.tracking import MlflowTracker, make_tracker
+    from pipeline.tracking import make_tracker
 
     console = console or Console(stderr=True)
+    record = load_sweep_record(task, resume) if resume else {}
+    if resume:
+        methods, seeds, overrides = record["methods"], record["seeds"], record["overrides"]
     configs = cell_configs(task, methods, seeds, overrides)
     first = configs[0]
-    sweep_id = f"sweep-{new_run_id()}"
+    sweep_id = resume or f"sweep-{new_run_id()}"
     sweep_dir = run_dir_for(first, sweep_id)
     experiment = first.tracking.experiment or f"radium-{task}"
     parent = make_tracker(first.tracking.enabled, first.tracking.uri, experiment, sweep_id,
                           tags={"task": task, "radium.sweep_id": sweep_id,
                                 "methods": ",".join(methods), "seeds": ",".join(map(str, seeds)),
-                                **(tags or {})})
-    parent.log_params({"task": task, "methods": ",".join(methods),
-                       "seeds": ",".join(map(str, seeds)), "overrides": " ".join(overrides),
-                       "cells": len(configs)})
+                                **(tags or {})},
+                          resume_run_id=record.get("mlflow_parent_run_id"))
+    if not resume:
+        parent.log_params({"task": task, "methods": ",".join(methods),
+                           "seeds": ",".join(map(str, seeds)), "overrides": " ".join(overrides),
+                           "cells": len(configs)})
     owns_ray = ensure_ray(address or first.ray.address)
     configure_jax()
     env = {**actor_env_vars(), "RADIUM_JAX_CACHE_DIR": _driver_cache_dir()}  # one cache for all
     remote = ray.remote(num_cpus=1, max_retries=2)(_run_cell).options(runtime_env={"env_vars": env})
-    start = time.perf_counter()
+    start = time.perf_counter() - float(record.get("wall_time_seconds", 0.0))
     status = "FAILED"
     pending = {}
     cells: list[dict[str, Any]] = []
@@ -122,30 +206,29 @@ def run_sweep(task: str, methods: Sequence[str], seeds: Sequence[int],
     try:
         for config in configs:
             run_id = f"{sweep_id}-{config.method}-s{config.seed}"
-            pending[remote.remote(config.to_dict(), run_id)] = (config, run_id)
+            record_file = sweep_dir / PENDING_RECORDS / f"{run_id}.json"
+            summary = (_finished_cell(config, run_id, parent.run_id, sweep_id, record_file, console)
+                       if resume else None)
+            if summary is not None:  # finished before the interruption: kept as it is
+                cells.append(cell_row(config, run_id, summary))
+                continue
+            pending[remote.remote(config.to_dict(), run_id, str(record_file))] = (config, run_id)
+        table = write_tables(sweep_dir, cells, methods, {
+            **about, "wall_time_seconds": time.perf_counter() - start}) if resume else []
+        if resume:
+            console.print(f"resuming {sweep_id}: {len(cells)} of {len(configs)} cells finished, "
+                          f"{len(pending)} to run", highlight=False)
         while pending:
             done, _ = ray.wait(list(pending), num_returns=1)
             config, run_id = pending.pop(done[0])
             out = ray.get(done[0])
             summary, record = out["summary"], out["record"]
+            record_file = sweep_dir / PENDING_RECORDS / f"{run_id}.json"
             if first.tracking.enabled:
-                child = MlflowTracker(first.tracking.uri, experiment, run_id,
-                                      tags={"task": task, "method": config.method,
-                                            "seed": str(config.seed), "radium.run_id": run_id,
-                                            "radium.sweep_id": sweep_id, "executor": "local"},
-                                      parent_run_id=parent.run_id)
-                summary["mlflow"] = {"tracking_uri": child.uri, "experiment": experiment,
-                                     "experiment_id": child.experiment_id, "run_id": child.run_id,
-                                     "parent_run_id": parent.run_id}
-                write_json(Path(summary["run_dir"]) / "summary.json", summary)
-                record.replay(child)
-            row = {"method": config.method, "seed": config.seed, "run_id": run_id,
-                   "mlflow_run_id": summary["mlflow"].get("run_id"),
-                   "wall_time_seconds": summary["wall_time_seconds"],
-                   "predicted_failures": summary["failure_set"]["failures"],
-                   "failure_mean_pairwise_distance": summary["failure_set"]["mean_pairwise_distance"],
-                   **{f"initial_{k}": summary["initial"][k] for k in TABLE_METRICS},
-                   **{f"test_{k}": summary["repaired"][k] for k in TABLE_METRICS}}
+                _log_cell(config, run_id, summary, record, parent.run_id, sweep_id, record_file)
+            else:
+                record_file.unlink(missing_ok=True)
+            row = cell_row(config, run_id, summary)
             cells.append(row)
             console.print(f"[{len(cells)}/{len(configs)}] {config.method} seed {config.seed}: test "
                           f"FR {row['test_failure_rate']:.3f}, mean {row['test_mean_cost']:.3f}, "
@@ -168,6 +251,7 @@ def run_sweep(task: str, methods: Sequence[str], seeds: Sequence[int],
             console.print(f"sweep interrupted after {len(cells)} of {len(configs)} cells; their "
                           f"table is in {sweep_dir}/results.csv (sweep.json: complete false)",
                           highlight=False)
+        console.print(f"continue it with `make sweep TASK={task} RESUME={sweep_id}`", highlight=False)
         raise
     finally:
         parent.end(status)

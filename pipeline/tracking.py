@@ -159,6 +159,7 @@ class RecordingTracker:
     uri: str | None = None
     experiment_id: str | None = None
     run_id: str | None = None
+    starts_empty = True  # a resumed run logs its params and earlier rounds into it again
 
     def __init__(self):
         self.params: dict[str, Any] = {}
@@ -184,6 +185,19 @@ class RecordingTracker:
 
     def last_step(self, key: str) -> int:
         return -1
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain JSON data (a sweep cell leaves it in its run folder, see pipeline.sweep)."""
+        return {"params": self.params, "metric_rows": [[m, step] for m, step in self.metric_rows],
+                "tags": self.tags, "artifact_dirs": self.artifact_dirs, "status": self.status}
+
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any]) -> "RecordingTracker":
+        out = cls()
+        out.params, out.tags = dict(data["params"]), dict(data["tags"])
+        out.metric_rows = [(dict(m), int(step)) for m, step in data["metric_rows"]]
+        out.artifact_dirs, out.status = list(data["artifact_dirs"]), data["status"]
+        return out
 
     def replay(self, into: "MlflowTracker") -> None:
         into.log_params(self.params)

@@ -228,3 +228,20 @@ def test_resume_refuses_what_would_change_the_result(project, reference):
     finally:
         (run_dir / "summary.json.bak").rename(run_dir / "summary.json")
     assert (run_dir / CHECKPOINT_FILE).exists()
+
+
+def test_a_resumed_sweep_cell_records_its_whole_run(project):
+    """A sweep cell logs through a RecordingTracker that the sweep's driver replays into a new
+    nested MLflow run. When the cell resumes (a retried worker, a resumed sweep), that recorder
+    starts empty: it must get the params, the initial test metrics and every checkpointed round,
+    as an undisturbed cell's does."""
+    from pipeline.tracking import RecordingTracker
+
+    first = RecordingTracker()
+    done = run_experiment(load_config("power14", FAULT + ["executor=local"]), tracker=first)
+    (done.run_dir / "summary.json").unlink()  # as if stopped after its last checkpoint
+    again = RecordingTracker()
+    resume_experiment(done.run_id, task="power14", tracker=again)
+    assert again.params == first.params
+    assert [step for metrics, step in again.metric_rows if "tau" in metrics] == list(range(1, ROUNDS + 1))
+    assert [step for metrics, step in again.metric_rows if "test/failure_rate" in metrics][0] == 0

@@ -78,3 +78,79 @@ def test_sweep_cli_rejects_bad_methods(capsys):
 
     assert main(["sweep", "power14", "--methods", "r1,bogus"]) == 2
     assert "--methods: 'bogus' is not one of" in capsys.readouterr().err
+
+
+def test_sweep_resume_arguments_are_checked(isolated_project, capsys):
+    from pipeline.cli import main
+
+    assert main(["sweep", "power14", "--resume", "sweep-nope"]) == 2
+    assert "no sweep 'sweep-nope' of task power14" in capsys.readouterr().err
+    assert main(["sweep", "power14", "--resume", "sweep-nope", "--seeds", "1", "rounds=2"]) == 2
+    assert "no --seeds, key=value overrides" in capsys.readouterr().err
+
+
+SMOKE = ("rounds=3", "steps_per_round=3", "quench_rounds=1", "chains=4",
+         "evaluation.test_set_size=64")  # conf/study.yaml's smoke profile: kernels the suite shares
+
+
+def test_an_interrupted_sweep_resumes_into_its_table_and_parent_run(ray_cluster, isolated_project,
+                                                                     monkeypatch):
+    """Ctrl-C right after the first finished cell (write_tables raising where the handler would
+    have), then `--resume`: the finished cell is kept as it was, the other one runs (or continues
+    from its checkpoint) with its result unchanged, into one table and one parent MLflow run
+    (FINISHED), one nested run per cell holding its params and every round."""
+    import json
+
+    import pandas as pd
+    from mlflow.tracking import MlflowClient
+
+    import pipeline.sweep as sweep
+    from pipeline.config import load_config
+    from pipeline.coordinator import run_experiment
+
+    write_tables = sweep.write_tables
+
+    def interrupt_after_first_cell(*args, **kwargs):
+        write_tables(*args, **kwargs)
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(sweep, "write_tables", interrupt_after_first_cell)
+    with pytest.raises(KeyboardInterrupt):
+        sweep.run_sweep("power14", ["r1"], [0, 1], SMOKE)
+    monkeypatch.setattr(sweep, "write_tables", write_tables)
+    (record_file,) = (isolated_project / "runs" / "power14").glob("sweep-*/sweep.json")
+    record = json.loads(record_file.read_text())
+    assert (record["cells_done"], record["complete"]) == (1, False)
+    cell_dir = {seed: record_file.parent.parent / f"{record['sweep_id']}-r1-s{seed}" for seed in (0, 1)}
+    (logged,) = pd.read_csv(record_file.parent / "cells.csv")["seed"]  # the cell the driver took
+    kept = (cell_dir[logged] / "summary.json").read_text()
+    # the other cell was cut short, or had finished too (both run at once) without being logged:
+    # then its MLflow data waits in unlogged/ for the resumed driver
+    other = 1 - logged
+    unlogged = list((record_file.parent / "unlogged").glob("*.json"))
+    assert [p.stem for p in unlogged] in ([], [cell_dir[other].name])
+
+    result = sweep.run_sweep("power14", ["gd_a"], [7], (), resume=record["sweep_id"])  # its own grid
+    assert [(c["method"], c["seed"]) for c in result.cells] == [("r1", 0), ("r1", 1)]
+    assert (cell_dir[logged] / "summary.json").read_text() == kept  # not run again
+    assert json.loads(record_file.read_text())["complete"] is True
+    assert not list((record_file.parent / "unlogged").glob("*.json"))
+    assert result.parent_run_id == record["mlflow_parent_run_id"]
+
+    client = MlflowClient(tracking_uri=f"sqlite:///{isolated_project / 'mlflow.db'}")
+    parent = client.get_run(result.parent_run_id)
+    assert parent.info.status == "FINISHED" and "r1/test_failure_rate_mean" in parent.data.metrics
+    children = client.search_runs([parent.info.experiment_id],
+                                  filter_string=f"tags.mlflow.parentRunId = '{parent.info.run_id}'")
+    assert sorted(c.data.tags["radium.run_id"] for c in children) == [
+        f"{record['sweep_id']}-r1-s{seed}" for seed in (0, 1)]
+    for child in children:
+        assert child.data.params["method"] == "r1" and "test/failure_rate" in child.data.metrics
+        assert [m.step for m in client.get_metric_history(child.info.run_id, "tau")] == [1, 2, 3]
+        assert [m.step for m in client.get_metric_history(child.info.run_id, "test/failure_rate")][0] == 0
+
+    direct = run_experiment(load_config("power14", [*SMOKE, "method=r1", f"seed={other}",
+                                                    "executor=local", "tracking.enabled=false",
+                                                    "output.progress=false"]))
+    row = next(c for c in result.cells if c["seed"] == other)
+    np.testing.assert_allclose(row["test_mean_cost"], direct.summary["repaired"]["mean_cost"], rtol=1e-6)
