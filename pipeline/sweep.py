@@ -64,7 +64,7 @@ def cell_configs(task: str, methods: Sequence[str], seeds: Sequence[int],
             for m in methods for s in seeds]
 
 
-def _run_cell(config_dict: dict, run_id: str, record_file: str) -> dict:
+def _run_cell(config_dict: dict, run_id: str, record_file: str | None = None) -> dict:
     """One cell, inside a Ray worker: run (or resume, after a retry) and return plain data."""
     from hardware_export.atomic import write_json
     from pipeline.checkpoint import CHECKPOINT_FILE
@@ -85,7 +85,8 @@ def _run_cell(config_dict: dict, run_id: str, record_file: str) -> dict:
                                    tracker=recorder)
     else:
         result = run_experiment(config, run_id=run_id, console=quiet, tracker=recorder)
-    write_json(Path(record_file), recorder.to_dict())  # for a driver that may be gone by now
+    if record_file:  # for a driver that may be gone by now
+        write_json(Path(record_file), recorder.to_dict())
     return {"summary": result.summary, "record": recorder}
 
 
