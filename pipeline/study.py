@@ -107,7 +107,7 @@ def run_study(plan: StudyPlan, address: str | None = None, report: bool = True,
     from hardware_export.atomic import write_json
     from pipeline.config import load_config
     from pipeline.coordinator import new_run_id
-    from pipeline.sweep import run_sweep
+    from pipeline.sweep import load_sweep_record, run_sweep
     from pipeline.tracking import default_tracking_uri, make_tracker
 
     console = console or Console(stderr=True)
@@ -144,15 +144,27 @@ def run_study(plan: StudyPlan, address: str | None = None, report: bool = True,
                 continue
             console.print(f"[bold]study {study_id}: {task}[/bold] "
                           f"({' '.join(plan.overrides.get(task, ())) or 'conf as is'})")
-            parent.log_params({f"overrides.{task}": " ".join(plan.overrides.get(task, ()))})
-            task_start = time.perf_counter()
+            running = record.setdefault("running", {})
+            interrupted = running.get(task)  # a sweep this study started and did not finish
+            if interrupted:
+                try:
+                    load_sweep_record(task, interrupted)
+                except ConfigError:  # stopped before it wrote its record: start it again
+                    interrupted = None
+            if not interrupted:
+                parent.log_params({f"overrides.{task}": " ".join(plan.overrides.get(task, ()))})
+                running[task] = f"sweep-{new_run_id()}"
+                write_json(folder / "study.json", record)  # a continued study resumes this sweep
             result = run_sweep(task, plan.methods, plan.seeds, plan.overrides.get(task, ()),
                                address=address, console=console,
-                               tags={"radium.study_id": study_id})
+                               tags={"radium.study_id": study_id}, resume=interrupted,
+                               sweep_id=running[task])
+            sweep_record = json.loads((result.sweep_dir / "sweep.json").read_text())
             record["sweeps"][task] = {"sweep_id": result.sweep_id,
                                       "sweep_dir": str(result.sweep_dir),
                                       "mlflow_parent_run_id": result.parent_run_id,
-                                      "wall_time_seconds": time.perf_counter() - task_start}
+                                      "wall_time_seconds": sweep_record["wall_time_seconds"]}
+            running.pop(task)
             record["wall_time_seconds"] = sum(s["wall_time_seconds"]
                                               for s in record["sweeps"].values())
             record["machine"] = machine_description()

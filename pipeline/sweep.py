@@ -161,8 +161,10 @@ def cell_row(config: ExperimentConfig, run_id: str, summary: dict[str, Any]) -> 
 
 def run_sweep(task: str, methods: Sequence[str], seeds: Sequence[int],
               overrides: Sequence[str] = (), address: str | None = None, console=None,
-              tags: dict[str, str] | None = None, resume: str | None = None) -> SweepResult:
-    """Run the grid; `tags` go on the parent MLflow run (a study names itself there).
+              tags: dict[str, str] | None = None, resume: str | None = None,
+              sweep_id: str | None = None) -> SweepResult:
+    """Run the grid; `tags` go on the parent MLflow run (a study names itself there); sweep_id:
+    the new sweep's id (default: a fresh one; a study names it first, to resume it later).
 
     resume: the id of an interrupted sweep of `task`. Its own grid and overrides run (the
     arguments here are ignored): finished cells are kept, unfinished ones continue from their
@@ -181,7 +183,7 @@ def run_sweep(task: str, methods: Sequence[str], seeds: Sequence[int],
         methods, seeds, overrides = record["methods"], record["seeds"], record["overrides"]
     configs = cell_configs(task, methods, seeds, overrides)
     first = configs[0]
-    sweep_id = resume or f"sweep-{new_run_id()}"
+    sweep_id = resume or sweep_id or f"sweep-{new_run_id()}"
     sweep_dir = run_dir_for(first, sweep_id)
     experiment = first.tracking.experiment or f"radium-{task}"
     parent = make_tracker(first.tracking.enabled, first.tracking.uri, experiment, sweep_id,
@@ -214,8 +216,8 @@ def run_sweep(task: str, methods: Sequence[str], seeds: Sequence[int],
                 cells.append(cell_row(config, run_id, summary))
                 continue
             pending[remote.remote(config.to_dict(), run_id, str(record_file))] = (config, run_id)
-        table = write_tables(sweep_dir, cells, methods, {
-            **about, "wall_time_seconds": time.perf_counter() - start}) if resume else []
+        table = write_tables(sweep_dir, cells, methods, {  # at once: a stopped sweep can resume
+            **about, "wall_time_seconds": time.perf_counter() - start})
         if resume:
             console.print(f"resuming {sweep_id}: {len(cells)} of {len(configs)} cells finished, "
                           f"{len(pending)} to run", highlight=False)

@@ -170,3 +170,39 @@ def test_rollout_timing_of_a_toy_task():
     for name in ("forward", "with_ad"):
         mean, std, median = out[name]
         assert 0 < median < 1.0 and mean > 0 and std >= 0
+
+
+def test_a_continued_study_resumes_its_interrupted_sweep(isolated_project, monkeypatch):
+    """The study names each task's sweep before it starts it: Ctrl-C inside the sweep, then
+    `--continue`, resumes that sweep (make sweep RESUME=...; tests/test_sweep.py runs one) instead
+    of starting the task's grid again. The sweep itself is a stand-in here, no Ray."""
+    import pipeline.sweep as sweep
+    from pipeline.study import run_study
+    from pipeline.sweep import SweepResult, write_tables
+
+    calls = []
+
+    def fake_sweep(task, methods, seeds, overrides, address=None, console=None, tags=None,
+                   resume=None, sweep_id=None):
+        calls.append({"resume": resume, "sweep_id": sweep_id})
+        folder = isolated_project / "runs" / task / (resume or sweep_id)
+        write_tables(folder, [], methods, {"sweep_id": resume or sweep_id, "task": task,
+                                           "methods": list(methods), "seeds": list(seeds),
+                                           "overrides": list(overrides), "cells_total": 2,
+                                           "wall_time_seconds": 5.0 * len(calls)})
+        if len(calls) == 1:
+            raise KeyboardInterrupt
+        return SweepResult(resume or sweep_id, folder, [], [], None)
+
+    monkeypatch.setattr(sweep, "run_sweep", fake_sweep)
+    plan = load_study_plan("smoke", tasks=["power14"], methods=["r1"], seeds=[0, 1])
+    with pytest.raises(KeyboardInterrupt):
+        run_study(plan, report=False)
+    (record_file,) = (isolated_project / "runs" / "study").glob("*/study.json")
+    record = json.loads(record_file.read_text())
+    assert record["sweeps"] == {} and record["running"]["power14"] == calls[0]["sweep_id"]
+    run_study(plan, report=False, study_id=record["study_id"])
+    assert calls[1]["resume"] == calls[0]["sweep_id"]
+    record = json.loads(record_file.read_text())
+    assert record["sweeps"]["power14"]["sweep_id"] == calls[0]["sweep_id"]
+    assert record["running"] == {} and record["sweeps"]["power14"]["wall_time_seconds"] == 10.0

@@ -110,9 +110,10 @@ def test_an_interrupted_sweep_resumes_into_its_table_and_parent_run(ray_cluster,
 
     write_tables = sweep.write_tables
 
-    def interrupt_after_first_cell(*args, **kwargs):
-        write_tables(*args, **kwargs)
-        raise KeyboardInterrupt
+    def interrupt_after_first_cell(sweep_dir, cells, *args):
+        write_tables(sweep_dir, cells, *args)
+        if cells:  # not the empty table written at the start
+            raise KeyboardInterrupt
 
     monkeypatch.setattr(sweep, "write_tables", interrupt_after_first_cell)
     with pytest.raises(KeyboardInterrupt):
