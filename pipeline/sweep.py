@@ -8,8 +8,9 @@ and a table of the test metrics (mean and std over seeds, per method) to the par
 runs/<task>/sweep-<id>/results.csv (rewritten after every finished cell, so a stopped sweep keeps
 the table of its finished cells). A cell whose worker dies is retried by Ray and resumes from
 its own checkpoint. `--resume <sweep_id>` continues a stopped sweep: finished cells are kept
-(a finished cell the driver had not logged yet left its record in <sweep dir>/unlogged/), the
-others continue from their checkpoints or start, into the same parent run and table.
+(a finished cell the driver had not logged yet left its record in <sweep dir>/unlogged/; one
+stopped before it could, finishes again from its final checkpoint), the others continue from
+their checkpoints or start, into the same parent run and table.
 """
 
 from __future__ import annotations
@@ -115,7 +116,9 @@ def _log_cell(config: ExperimentConfig, run_id: str, summary: dict[str, Any], re
 def _finished_cell(config: ExperimentConfig, run_id: str, parent_run_id: str | None,
                    sweep_id: str, record_file: Path, console) -> dict[str, Any] | None:
     """A resumed sweep's cell that finished before the interruption: its summary (logged to
-    MLflow now from the record it left if the driver had not), or None if it has to run."""
+    MLflow now from the record it left if the driver had not), or None if it has to run (again:
+    a cell stopped between its summary and its record re-runs its last round's bookkeeping from
+    its final checkpoint, no round again, to record it)."""
     from pipeline.coordinator import run_dir_for
     from pipeline.tracking import RecordingTracker
 
@@ -124,12 +127,14 @@ def _finished_cell(config: ExperimentConfig, run_id: str, parent_run_id: str | N
         return None
     summary = json.loads((run_dir / "summary.json").read_text())
     if parent_run_id and (summary.get("mlflow") or {}).get("parent_run_id") != parent_run_id:
-        if record_file.exists():
-            record = RecordingTracker.from_dict(json.loads(record_file.read_text()))
-            _log_cell(config, run_id, summary, record, parent_run_id, sweep_id, record_file)
-        else:
-            console.print(f"{run_id} finished but left no {record_file}: its nested MLflow run "
-                          f"is missing (its run folder is complete)", highlight=False)
+        if not record_file.exists():
+            console.print(f"{run_id} was stopped after its last round but before it saved its "
+                          f"MLflow record: it finishes again from its final checkpoint",
+                          highlight=False)
+            (run_dir / "summary.json").unlink()
+            return None
+        record = RecordingTracker.from_dict(json.loads(record_file.read_text()))
+        _log_cell(config, run_id, summary, record, parent_run_id, sweep_id, record_file)
     return summary
 
 

@@ -130,6 +130,8 @@ def test_an_interrupted_sweep_resumes_into_its_table_and_parent_run(ray_cluster,
     other = 1 - logged
     unlogged = list((record_file.parent / "unlogged").glob("*.json"))
     assert [p.stem for p in unlogged] in ([], [cell_dir[other].name])
+    if unlogged:  # as if stopped between its summary and its record: it must finish again
+        unlogged[0].unlink()
 
     result = sweep.run_sweep("power14", ["gd_a"], [7], (), resume=record["sweep_id"])  # its own grid
     assert [(c["method"], c["seed"]) for c in result.cells] == [("r1", 0), ("r1", 1)]
