@@ -140,8 +140,6 @@ def _finished_cell(config: ExperimentConfig, run_id: str, parent_run_id: str | N
 
 def load_sweep_record(task: str, sweep_id: str) -> dict[str, Any]:
     """sweep.json of runs/<task>/<sweep_id>/ (what `--resume` continues), checked."""
-    import json
-
     from pipeline.coordinator import run_dir_for
 
     path = run_dir_for(load_config(task), sweep_id) / "sweep.json"
