@@ -218,7 +218,8 @@ def run_sweep(task: str, methods: Sequence[str], seeds: Sequence[int],
             if summary is not None:  # finished before the interruption: kept as it is
                 cells.append(cell_row(config, run_id, summary))
                 continue
-            pending[remote.remote(config.to_dict(), run_id, str(record_file))] = (config, run_id)
+            pending[remote.remote(config.to_dict(), run_id, str(record_file))] = (config, run_id,
+                                                                                  record_file)
         table = write_tables(sweep_dir, cells, methods, {  # at once: a stopped sweep can resume
             **about, "wall_time_seconds": time.perf_counter() - start})
         if resume:
@@ -226,10 +227,9 @@ def run_sweep(task: str, methods: Sequence[str], seeds: Sequence[int],
                           f"{len(pending)} to run", highlight=False)
         while pending:
             done, _ = ray.wait(list(pending), num_returns=1)
-            config, run_id = pending.pop(done[0])
+            config, run_id, record_file = pending.pop(done[0])
             out = ray.get(done[0])
             summary, record = out["summary"], out["record"]
-            record_file = sweep_dir / PENDING_RECORDS / f"{run_id}.json"
             if first.tracking.enabled:
                 _log_cell(config, run_id, summary, record, parent.run_id, sweep_id, record_file)
             else:

@@ -187,7 +187,7 @@ class RecordingTracker:
         return -1
 
     def to_dict(self) -> dict[str, Any]:
-        """Plain JSON data (a sweep cell leaves it in its run folder, see pipeline.sweep)."""
+        """Plain JSON data (a finished sweep cell leaves it in <sweep dir>/unlogged/, see pipeline.sweep)."""
         return {"params": self.params, "metric_rows": [[m, step] for m, step in self.metric_rows],
                 "tags": self.tags, "artifact_dirs": self.artifact_dirs, "status": self.status}
 
