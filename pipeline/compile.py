@@ -2,6 +2,8 @@
 
 XLA compiles release the GIL, so on a 2-core machine compiling the repair and the prediction
 update side by side roughly halves the start-up of a cold run; results are kept per process.
+Tracing and lowering run one at a time (_TRACE_LOCK): JAX 0.10 fails ("Store occupied") when
+two threads trace a shared jitted function that calls a custom_jvp (formation5's lambda_2).
 """
 
 from __future__ import annotations
@@ -12,6 +14,7 @@ from typing import Any, Callable
 
 _COMPILED: dict[tuple, Any] = {}
 _LOCK = threading.Lock()
+_TRACE_LOCK = threading.Lock()
 
 
 def _signature(args) -> tuple:
@@ -22,13 +25,16 @@ def _signature(args) -> tuple:
 
 
 def compiled(jitted: Callable, *args) -> Callable:
-    """`jitted.lower(*args).compile()`, cached per (function, argument shapes and dtypes)."""
+    """`jitted.lower(*args).compile()`, cached per (function, argument shapes and dtypes); only
+    the XLA compile runs concurrently with other threads' compiles."""
     key = (id(jitted), _signature(args))
     with _LOCK:
         hit = _COMPILED.get(key)
     if hit is not None:
         return hit[1]
-    result = jitted.lower(*args).compile()
+    with _TRACE_LOCK:
+        lowered = jitted.lower(*args)
+    result = lowered.compile()
     with _LOCK:
         _COMPILED[key] = (jitted, result)  # keep `jitted` alive so its id stays unique
     return result

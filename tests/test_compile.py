@@ -1,0 +1,39 @@
+"""pipeline.compile: kernels compiled side by side in threads must equal a plain jit."""
+
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from pipeline.compile import compile_in_background
+
+
+@jax.custom_jvp
+def _slow_sin(x):
+    return jnp.sin(x)
+
+
+@_slow_sin.defjvp
+def _slow_sin_jvp(primals, tangents):
+    time.sleep(0.3)  # slow to trace: the other thread reaches JAX's memoised jvp thunk meanwhile
+    (x,), (dx,) = primals, tangents
+    return jnp.sin(x), jnp.cos(x) * dx
+
+
+def test_two_gradients_of_one_shared_jit_with_a_custom_jvp_compile_side_by_side():
+    """The executor's case: repair and predict updates differentiate one shared jitted cost (in
+    different arguments) in two threads. Tracing both at once failed in JAX 0.10 with
+    "StoreException: Store occupied" (formation5's lambda_2 is a custom_jvp); tracing is serialised."""
+    shared = jax.jit(jax.vmap(lambda x, y: _slow_sin(x * y)))
+    x = np.linspace(0.1, 1.0, 4, dtype=np.float32)
+    y = np.float32(2.0) * x
+    shared(x, y)  # its jaxpr, and the custom_jvp thunk inside it, are now cached and shared
+    jobs = {name: (jax.jit(jax.value_and_grad(lambda a, b: jnp.sum(shared(a, b)), argnums=arg)), (x, y))
+            for name, arg in (("theta", 0), ("phi", 1))}
+    futures = compile_in_background(jobs)
+    for name, arg in (("theta", 0), ("phi", 1)):
+        value, grad = futures[name].result()(x, y)
+        other = y if arg == 0 else x
+        np.testing.assert_allclose(value, np.sum(np.sin(x * y)), rtol=1e-6)
+        np.testing.assert_allclose(grad, np.cos(x * y) * other, rtol=1e-6)
