@@ -297,3 +297,37 @@ def test_isolated_custom_vjp_matches_plain_gradient():
         np.testing.assert_allclose(g, r, rtol=1e-5, atol=1e-6)
     np.testing.assert_allclose(isolated(fn, scene, x, mask)[0], fn(scene, x, mask)[0], atol=0)
 
+
+
+def test_compacted_march_equals_the_full_march():
+    """RenderConfig.march_compact_after: after a few steps only the still-moving rays march on,
+    in chunks (several here: 192 rays, chunks of 16); depths and their gradient match the full
+    march, under vmap too, and a march where no ray moves skips the chunk loop."""
+    import dataclasses
+    import importlib
+
+    trace = importlib.import_module("envs.render.trace")  # the module (envs.render.trace is a function)
+    compact = dataclasses.replace(CFG, march_compact_after=6, march_chunk=16)
+    centers = np.asarray([[5.0, 0.5, 1.0], [4.0, -0.8, 0.6], [6.5, 1.5, 1.4]])
+    with jax.enable_x64(True):
+        cam = camera64()
+        scenes = [sphere_scene(arr(*c), 1.1, car_pose=(7.0, -1.5, 0.4)) for c in centers]
+        full = jax.jit(lambda s: render_depth(s, cam, CFG))
+        fast = jax.jit(lambda s: render_depth(s, cam, compact))
+        for s in scenes:
+            np.testing.assert_allclose(np.asarray(fast(s)), np.asarray(full(s)), rtol=1e-12, atol=1e-12)
+        batched = jax.tree_util.tree_map(lambda *x: jnp.stack(x), *scenes)
+        np.testing.assert_allclose(np.asarray(jax.jit(jax.vmap(lambda s: render_depth(s, cam, compact)))(batched)),
+                                   np.asarray(jnp.stack([full(s) for s in scenes])), rtol=1e-12, atol=1e-12)
+
+        def pixel_depth(cfg):
+            return jax.jit(jax.grad(lambda c: render_depth(sphere_scene(c, 1.1), cam, cfg)[6, 8]))
+        c0 = arr(*centers[0])
+        np.testing.assert_allclose(np.asarray(pixel_depth(compact)(c0)), np.asarray(pixel_depth(CFG)(c0)),
+                                   rtol=1e-10, atol=1e-12)
+
+    t_near = jnp.linspace(0.1, 1.0, 40).reshape(5, 8)
+    dirs = tuple(jnp.full((5, 8), v) for v in (1.0, 0.0, 0.0))
+    still = trace.march(lambda p: jnp.zeros_like(p[0]), jnp.zeros(3), dirs, t_near, t_near + 1.0,
+                        steps=20, compact_after=3, chunk=16)
+    np.testing.assert_array_equal(np.asarray(still), np.asarray(t_near))

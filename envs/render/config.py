@@ -15,6 +15,8 @@ class RenderConfig:
     width: int = 32                  # pixels
     height: int = 32
     march_steps: int = 48            # fixed sphere-tracing budget for primary rays
+    march_compact_after: int = 0     # > 0: after this many steps only the still-moving rays march
+    march_chunk: int = 512           # on, this many at a time (trace.march); 0: all rays, all steps
     shadow_steps: int = 16           # fixed budget of the soft-shadow march (0: no shadows)
     sharpness: float = 100.0         # smooth-union sharpness k (union <= min, within log(n)/k)
     hard_min_march: bool = False     # march the exact min union (cheaper), refine on the smooth one

@@ -52,11 +52,46 @@ def slab_entry(z0, dz: Array, top: float | None) -> Array:
     return jnp.where(down, (top - z0) / jnp.where(down, dz, -1.0), 0.0)
 
 
-def march(dist: DistanceFn, origin, dirs: Vec3, t_near: Array, t_far: Array, steps: int) -> Array:
-    """Sphere tracing: t <- min(t + f(o + t d), t_far), `steps` times (call under stop_gradient)."""
-    def body(_, t):
-        return jnp.minimum(t + dist(along(origin, dirs, t)), t_far)
-    return jax.lax.fori_loop(0, steps, body, t_near)
+def march(dist: DistanceFn, origin, dirs: Vec3, t_near: Array, t_far: Array, steps: int,
+          compact_after: int = 0, chunk: int = 512) -> Array:
+    """Sphere tracing: t <- min(t + f(o + t d), t_far), `steps` times (call under stop_gradient).
+
+    compact_after > 0: every ray takes the first `compact_after` steps; then only the rays whose
+    last step still moved them take the remaining ones, `chunk` rays at a time (a ray whose step
+    left t unchanged is a fixed point of the march). Same t in exact arithmetic; the rounding may
+    differ by an ulp from the full march, because XLA compiles the two loops differently."""
+    def body(t, far, dirs_):
+        return jnp.minimum(t + dist(along(origin, dirs_, t)), far)
+
+    if compact_after > 0 and chunk < 1:
+        raise ValueError(f"march_chunk must be >= 1 when march_compact_after > 0, got {chunk}")
+    if not 0 < compact_after < steps:
+        return jax.lax.fori_loop(0, steps, lambda _, t: body(t, t_far, dirs), t_near)
+    t = jax.lax.fori_loop(0, compact_after - 1, lambda _, t: body(t, t_far, dirs), t_near)
+    t_next = body(t, t_far, dirs)
+    shape = t_next.shape
+    flat_t, flat_far = t_next.reshape(-1), jnp.broadcast_to(t_far, shape).reshape(-1)
+    flat_dirs = tuple(jnp.broadcast_to(d, shape).reshape(-1) for d in dirs)
+    moving = (t_next != t).reshape(-1)
+    n = flat_t.shape[0]
+    chunks = -(-n // chunk)
+    # indices of the moving rays first, padded with n (no ray) to whole chunks
+    order = jnp.nonzero(moving, size=chunks * chunk, fill_value=n)[0].astype(jnp.int32)
+    n_moving = jnp.sum(moving, dtype=jnp.int32)
+
+    def one_chunk(carry):
+        i, ts = carry
+        idx = jax.lax.dynamic_slice(order, (i * chunk,), (chunk,))
+        sub_dirs = tuple(d.at[idx].get(mode="fill", fill_value=0.0) for d in flat_dirs)
+        sub_far = flat_far.at[idx].get(mode="fill", fill_value=0.0)
+        sub_t = ts.at[idx].get(mode="fill", fill_value=0.0)
+        sub_t = jax.lax.fori_loop(0, steps - compact_after, lambda _, t: body(t, sub_far, sub_dirs),
+                                  sub_t)
+        return i + 1, ts.at[idx].set(sub_t, mode="drop")
+
+    _, flat_t = jax.lax.while_loop(lambda c: c[0] * chunk < n_moving, one_chunk,
+                                   (jnp.int32(0), flat_t))
+    return flat_t.reshape(shape)
 
 
 def refine_hit(dist: DistanceFn, dist_const: DistanceFn, origin, dirs: Vec3, t0: Array,
