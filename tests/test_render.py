@@ -331,3 +331,9 @@ def test_compacted_march_equals_the_full_march():
     still = trace.march(lambda p: jnp.zeros_like(p[0]), jnp.zeros(3), dirs, t_near, t_near + 1.0,
                         steps=20, compact_after=3, chunk=16)
     np.testing.assert_array_equal(np.asarray(still), np.asarray(t_near))
+    with pytest.raises(ValueError, match="one origin"):
+        trace.march(lambda p: jnp.zeros_like(p[0]), dirs, dirs, t_near, t_near + 1.0,
+                    steps=20, compact_after=3, chunk=16)
+    with pytest.raises(ValueError, match="march_chunk"):
+        trace.march(lambda p: jnp.zeros_like(p[0]), jnp.zeros(3), dirs, t_near, t_near + 1.0,
+                    steps=20, compact_after=3, chunk=0)

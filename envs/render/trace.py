@@ -59,7 +59,8 @@ def march(dist: DistanceFn, origin, dirs: Vec3, t_near: Array, t_far: Array, ste
     compact_after > 0: every ray takes the first `compact_after` steps; then only the rays whose
     last step still moved them take the remaining ones, `chunk` rays at a time (a ray whose step
     left t unchanged is a fixed point of the march). Same t in exact arithmetic; the rounding may
-    differ by an ulp from the full march, because XLA compiles the two loops differently."""
+    differ by an ulp from the full march, because XLA compiles the two loops differently.
+    Compaction needs one origin (3,) for all rays (a camera), not a Vec3 of per-ray origins."""
     def body(t, far, dirs_):
         return jnp.minimum(t + dist(along(origin, dirs_, t)), far)
 
@@ -67,6 +68,8 @@ def march(dist: DistanceFn, origin, dirs: Vec3, t_near: Array, t_far: Array, ste
         raise ValueError(f"march_chunk must be >= 1 when march_compact_after > 0, got {chunk}")
     if not 0 < compact_after < steps:
         return jax.lax.fori_loop(0, steps, lambda _, t: body(t, t_far, dirs), t_near)
+    if isinstance(origin, tuple) or jnp.shape(origin) != (3,):
+        raise ValueError("a compacted march takes one origin of shape (3,), not per-ray origins")
     t = jax.lax.fori_loop(0, compact_after - 1, lambda _, t: body(t, t_far, dirs), t_near)
     t_next = body(t, t_far, dirs)
     shape = t_next.shape
