@@ -96,7 +96,9 @@ def main() -> int:
     results = json.loads(OUT.read_text()).get("results", {}) if OUT.exists() else {}
     load = os.getloadavg()
     for name in args.tasks.split(","):
-        r = time_task(name, args.repeats)
+        # the shared host's speed drifts by up to 2x over hours: every row says when it ran
+        r = {"measured_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+             "load_average_at_start": os.getloadavg(), **time_task(name, args.repeats)}
         if not args.no_throughput:
             r["throughput"] = throughput(name, args.repeats)
         gpu = PAPER_GPU.get(name)
