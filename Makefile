@@ -89,6 +89,7 @@ bench: setup
 	$(PY) benchmarks/bench_fiedler.py
 	$(PY) benchmarks/bench_render.py
 	$(PY) benchmarks/bench_vision.py
+	$(PY) benchmarks/bench_march.py
 	$(PY) benchmarks/bench_eval_batch.py
 	$(PY) benchmarks/bench_eval_batch.py --measure workers
 
