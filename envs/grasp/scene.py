@@ -50,7 +50,7 @@ FINGERS = {"mug": ((0.45, 0.05, 0.21), (0.45, -0.05, 0.21)),
 def render_config(**overrides) -> RenderConfig:
     """64 x 64, 100 march steps, max 20 m, sharpness 50 (spec 3.7); no shadows (depth only).
     After 16 steps only the rays still moving march on (a median 360-540 of 4096, 256 at a time):
-    the same 100-step march at a third of its cost (docs/vision.md, Speed)."""
+    the same 100-step march, the render in about half the time (docs/vision.md, Speed)."""
     base = dict(width=64, height=64, march_steps=100, march_compact_after=16, march_chunk=256,
                 shadow_steps=0, sharpness=SCENE_SHARPNESS, max_dist=20.0, scene_top=SCENE_TOP,
                 miss_depth=0.0)
