@@ -9,9 +9,7 @@ Run: .venv/bin/python benchmarks/bench_march.py [--repeats 25]  ->  benchmarks/r
 from __future__ import annotations
 
 import argparse
-import json
 import os
-import platform
 import statistics
 import sys
 import time
@@ -74,8 +72,7 @@ def main() -> int:
     parser.add_argument("--repeats", type=int, default=25)
     parser.add_argument("--batch", type=int, default=100)
     args = parser.parse_args()
-    import jax
-
+    from bench_vision import write_results
     from pipeline.runtime import configure_jax
 
     configure_jax()
@@ -91,15 +88,10 @@ def main() -> int:
                           f" ({r[c]['value_and_grad_ratio']:.2f}x)" for c in ("bench_vision_phi", "test_sample_0"))
               + f"; {args.batch} vmapped {r[f'vmapped_{args.batch}_test_samples']['ratio']:.2f}x"
               + f"; max |J diff| {r['max_abs_cost_difference']:.1e}", flush=True)
-    out = {"benchmark": "compacted_march_vs_full", "statistic": f"median of {args.repeats}, interleaved",
-           "measured_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
-           "load_average_at_start": load, "results": results,
-           "machine": {"platform": platform.platform(), "cpus": os.cpu_count(),
-                       "jax": jax.__version__, "device": str(jax.devices()[0])}}
-    OUT.parent.mkdir(parents=True, exist_ok=True)
-    tmp = OUT.with_suffix(".tmp")
-    tmp.write_text(json.dumps(out, indent=2))
-    tmp.replace(OUT)
+    write_results(OUT, {"benchmark": "compacted_march_vs_full",
+                        "statistic": f"median of {args.repeats}, interleaved",
+                        "measured_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+                        "load_average_at_start": load, "results": results})
     return 0
 
 

@@ -116,17 +116,21 @@ def main() -> int:
               + (f"  throughput {tp:.4f} s/rollout" if tp else "")
               + (f"  (paper GPU {gpu[0]} / {gpu[1]} s)" if gpu else "")
               + f"  compile {r['compile_forward_s']:.0f} / {r['compile_with_ad_s']:.0f} s", flush=True)
+    write_results(OUT, {"benchmark": "vision_rollouts", "statistic": f"median of {args.repeats}",
+                        "load_average_at_start": load, "results": results})
+    return 0
+
+
+def write_results(path: Path, out: dict) -> None:
+    """Write `out` plus this machine's description as JSON to `path` (temporary file, rename)."""
     import jax
 
-    out = {"benchmark": "vision_rollouts", "statistic": f"median of {args.repeats}",
-           "load_average_at_start": load, "results": results,
-           "machine": {"platform": platform.platform(), "cpus": os.cpu_count(),
-                       "jax": jax.__version__, "device": str(jax.devices()[0])}}
-    OUT.parent.mkdir(parents=True, exist_ok=True)
-    tmp = OUT.with_suffix(".tmp")
+    out = {**out, "machine": {"platform": platform.platform(), "cpus": os.cpu_count(),
+                              "jax": jax.__version__, "device": str(jax.devices()[0])}}
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(".tmp")
     tmp.write_text(json.dumps(out, indent=2))
-    tmp.replace(OUT)
-    return 0
+    tmp.replace(path)
 
 
 if __name__ == "__main__":
