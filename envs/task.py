@@ -51,6 +51,13 @@ class Task:
       cost(theta, phi) -> ()                    J(theta, phi); J > failure_level is a failure
       cost_batch(theta: (B, dt), phi: (B, dp)) -> (B,)   J on B pairs; defaults to vmap(cost),
                                                 a task may supply a faster batched kernel
+      cost_grid(thetas: (a, dt), phis: (b, dp)) -> (a, b)   J on every pair, what the samplers'
+                                                log-densities need; None: one cost_batch call on
+                                                the a*b pairs; `per_policy_cost_grid` for network
+                                                policies where it measured faster (see there)
+      policy_batch(theta: (dt,), phis: (B, dp)) -> (B,)   J of one policy on B environments (the
+                                                test-set evaluation); None: cost_batch with theta
+                                                broadcast; `shared_policy_batch` for networks
       simulate(theta, phi) -> mapping           the full outcome, for inspection and export
     """
 
@@ -67,6 +74,8 @@ class Task:
     cost: Callable[[Array, Array], Array]
     simulate: Callable[[Array, Array], Mapping[str, Any]]
     cost_batch: Callable[[Array, Array], Array] | None = None
+    cost_grid: Callable[[Array, Array], Array] | None = None
+    policy_batch: Callable[[Array, Array], Array] | None = None
     description: str = ""
     metadata: Mapping[str, Any] = field(default_factory=dict)
 
@@ -78,12 +87,45 @@ class Task:
         if self.cost_batch is None:
             object.__setattr__(self, "cost_batch", jax.vmap(self.cost))
 
+    def policy_costs(self, theta: Array, phis: Array) -> Array:
+        """J of one policy theta (dt,) on environments phis (B, dp) -> (B,)."""
+        if self.policy_batch is not None:
+            return self.policy_batch(theta, phis)
+        return self.cost_batch(jnp.broadcast_to(theta, (phis.shape[0], theta.shape[-1])), phis)
+
     def split_theta(self, theta) -> dict[str, Any]:
         """Named blocks of one theta (or of a batch, along the last axis)."""
         return {b.name: theta[..., b.start:b.stop] for b in self.theta_blocks}
 
     def split_phi(self, phi) -> dict[str, Any]:
         return {b.name: phi[..., b.start:b.stop] for b in self.phi_blocks}
+
+
+def shared_policy_batch(cost: Callable[[Array, Array], Array]) -> Callable[[Array, Array], Array]:
+    """policy_batch(theta: (dt,), phis: (B, dp)) -> (B,): vmap over the environments with the
+    policy's weights shared (in_axes None), not copied per example.
+
+    Why: vmapped with a copy of the weights per example, every convolution of a network policy
+    becomes a per-example (grouped) one, which XLA:CPU runs several times slower than one
+    convolution on a batch of images (test-set evaluation per rollout, one core: grasp
+    0.20-0.38x, highway 0.66x; docs/vision.md, Speed)."""
+    return jax.vmap(cost, in_axes=(None, 0))
+
+
+def per_policy_cost_grid(cost: Callable[[Array, Array], Array]) -> Callable[[Array, Array], Array]:
+    """cost_grid(thetas: (a, dt), phis: (b, dp)) -> (a, b): a lax.map over the policies, each a
+    `shared_policy_batch` over the environments.
+
+    Why: the same grouped convolutions, in the samplers' grids. It pays where the forward
+    convolutions dominate the gradient: grasp's repair and failure grids per rollout 0.21-0.29x.
+    Not for highway, whose gradient (patch-matrix convolution reverse passes in a 60-step scan)
+    ran 1.05-1.67x slower this way (benchmarks/bench_cost_grid.py)."""
+    batch = shared_policy_batch(cost)
+
+    def cost_grid(thetas: Array, phis: Array) -> Array:
+        return jax.lax.map(lambda theta: batch(theta, phis), thetas)
+
+    return cost_grid
 
 
 def as_float(x) -> Array:

@@ -38,7 +38,7 @@ def policy_costs_fn(task_name: str, batch_size: int = 0):
     task = make_task(task_name)
 
     def batch_costs(theta, phis):
-        return task.cost_batch(jnp.broadcast_to(theta, (phis.shape[0], theta.shape[-1])), phis)
+        return task.policy_costs(theta, phis)
 
     def costs(theta, phis):
         m = phis.shape[0]

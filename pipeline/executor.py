@@ -70,7 +70,8 @@ def round_keys(seed: int, population: int, chain_indices: np.ndarray, round_inde
 
 
 def with_jitted_cost_batch(problem):
-    """`problem` with its `cost_batch` under jax.jit, so a kernel traces the simulator once.
+    """`problem` with its `cost_batch` (and `cost_grid`, if set) under jax.jit, so a kernel traces
+    the simulator once.
 
     A population update evaluates its log-density twice (the sampler's init and its step), each
     a vmapped `cost_batch`; jit's trace cache serves the second evaluation, and the other
@@ -80,7 +81,9 @@ def with_jitted_cost_batch(problem):
     """
     import jax
 
-    return dataclasses.replace(problem, cost_batch=jax.jit(problem.cost_batch))
+    grid = getattr(problem, "cost_grid", None)
+    return dataclasses.replace(problem, cost_batch=jax.jit(problem.cost_batch),
+                               **({} if grid is None else {"cost_grid": jax.jit(grid)}))
 
 
 @functools.lru_cache(maxsize=16)

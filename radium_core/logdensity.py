@@ -35,8 +35,12 @@ def repair_potential(cost: Array, failure_level: float, scale: float) -> Array:
 def pairwise_costs(problem: Any, thetas: Array, phis: Array) -> Array:
     """J on the full grid: `thetas: (a, dt)`, `phis: (b, dp)` -> `(a, b)`, entry [i, j] = J(theta_i, phi_j).
 
-    Uses ONE `problem.cost_batch` call on the a*b flattened pairs (batched kernels are fast on big batches).
+    Uses `problem.cost_grid` where the problem has one (not None), else ONE `problem.cost_batch`
+    call on the a*b flattened pairs (batched kernels are fast on big batches).
     """
+    cost_grid = getattr(problem, "cost_grid", None)
+    if cost_grid is not None:
+        return cost_grid(thetas, phis)
     num_thetas, num_phis = thetas.shape[0], phis.shape[0]
     theta_pairs = jnp.repeat(thetas, num_phis, axis=0)  # (a*b, dt): row i*b + j is theta_i
     phi_pairs = jnp.tile(phis, (num_thetas, 1))  # (a*b, dp): row i*b + j is phi_j

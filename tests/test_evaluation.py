@@ -98,3 +98,25 @@ def test_policy_evaluator_in_batches_equals_one_batch():
         load_config("power14", ["evaluation.batch_size=-1"])
     with pytest.raises(ConfigError, match="evaluation.workers must be > 0"):
         load_config("power14", ["evaluation.workers=0"])
+
+
+def test_per_policy_grid_and_shared_policy_batch_equal_the_flat_batch():
+    """envs.task.per_policy_cost_grid and shared_policy_batch (one policy per batch, for network
+    policies) give the same costs as cost_batch over the pairs, through pairwise_costs and
+    Task.policy_costs."""
+    import dataclasses
+
+    from envs import make_task
+    from envs.task import per_policy_cost_grid, shared_policy_batch
+    from radium_core.logdensity import pairwise_costs
+    from toy_task import register_toy_task
+
+    flat = make_task(register_toy_task())
+    per_policy = dataclasses.replace(flat, cost_grid=per_policy_cost_grid(flat.cost),
+                                     policy_batch=shared_policy_batch(flat.cost))
+    thetas = flat.init_theta(jax.random.key(2), 3)
+    phis = flat.sample_phi(jax.random.key(3), 5)
+    want = np.array([[float(flat.cost(t, p)) for p in phis] for t in thetas])
+    for task in (flat, per_policy):
+        np.testing.assert_allclose(pairwise_costs(task, thetas, phis), want, rtol=1e-6)
+        np.testing.assert_allclose(task.policy_costs(thetas[1], phis), want[1], rtol=1e-6)

@@ -109,6 +109,19 @@ def test_simulate_cost_formula_and_jit_matches_eager():
     np.testing.assert_allclose(out["fingers_true"][0], [-0.1, 0.0, 0.21, 0.1, 0.0, 0.21], atol=1e-6)
 
 
+def test_cost_grid_equals_the_per_pair_costs():
+    """The samplers' grid batches one policy at a time (envs.task.per_policy_cost_grid) and
+    equals J pair by pair."""
+    task = make_grasp_task("grasp_box", render=CHEAP, theta0=THETA)
+    thetas = jnp.asarray(THETA)[None] + 0.01 * jax.random.normal(jax.random.PRNGKey(4), (2, NET.size))
+    phis = task.sample_phi(jax.random.PRNGKey(5), 3)
+    cost = jax.jit(task.cost)
+    pairs = np.array([[float(cost(th, ph)) for ph in phis] for th in thetas])
+    grid = np.asarray(jax.jit(task.cost_grid)(thetas, phis))
+    assert grid.shape == (2, 3) and len(set(pairs.ravel())) == 6
+    np.testing.assert_allclose(grid, pairs, rtol=1e-5, atol=1e-9)
+
+
 def test_mug_affordance_follows_the_handle():
     """Rotation +pi/2 puts the handle at world +y (image left: the camera's right is -y)."""
     observe = jax.jit(lambda p: gs.observe("mug", p, CHEAP))

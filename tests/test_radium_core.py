@@ -101,6 +101,26 @@ def test_the_grid_is_one_cost_batch_call():
     assert problem.calls == [12, 12]
 
 
+@dataclass(frozen=True)
+class GridProblem(ToyProblem):
+    """A problem with its own cost_grid, which the log-densities must use instead of cost_batch."""
+
+    def cost_batch(self, theta, phi):
+        raise AssertionError("cost_batch called although the problem has a cost_grid")
+
+    def cost_grid(self, thetas, phis):
+        return jax.lax.map(lambda th: ToyProblem.cost_batch(self, jnp.broadcast_to(th, phis.shape), phis),
+                           thetas)
+
+
+def test_a_problem_with_a_cost_grid_gets_the_same_log_densities_through_it():
+    thetas, phis = grid()
+    for make, x, other in ((logdensity.make_repair_logdensity, thetas, phis),
+                           (logdensity.make_failure_logdensity, phis, thetas)):
+        np.testing.assert_allclose(make(GridProblem(), other, 0.7, 2.0)(x), make(PROBLEM, other, 0.7, 2.0)(x),
+                                   rtol=1e-6)
+
+
 @pytest.mark.parametrize("population", ["repair", "failure"])
 def test_separable_gradient_of_the_sum_is_the_per_chain_gradient(population):
     thetas, phis = grid()

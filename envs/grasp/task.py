@@ -18,7 +18,7 @@ from envs import priors
 from envs.grasp import scene as gs
 from envs.policies import make_unet
 from envs.render import RenderConfig
-from envs.task import Task, blocks_from_sizes
+from envs.task import Task, blocks_from_sizes, per_policy_cost_grid, shared_policy_batch
 from envs.weights import resolve_theta0
 
 KINDS = {"grasp_box": "box", "grasp_mug": "mug"}
@@ -90,7 +90,8 @@ def make_grasp_task(name: str, render: RenderConfig | None = None, theta0="pretr
         theta_logprior=lambda theta: priors.block_mean_gaussian_logpdf(theta, theta0_j, layout,
                                                                        1.0),
         phi_logprior=lambda phi: priors.gaussian_logpdf(phi, mean, std),
-        cost=cost, simulate=simulate,
+        cost=cost, simulate=simulate, cost_grid=per_policy_cost_grid(cost),
+        policy_batch=shared_policy_batch(cost),
         description=(f"Grasp ({kind}): a U-Net predicts the grasp affordance from a 64 x 64 depth "
                      "image of the object beside a distractor box; J = per-pixel mean squared "
                      "error against the rendered ground truth, failure when J > 0.003."),

@@ -18,7 +18,7 @@ import numpy as np
 from envs import road
 from envs.priors import block_mean_gaussian_logpdf
 from envs.render import RenderConfig, render_depth, render_rgbd
-from envs.task import Task, blocks_from_sizes
+from envs.task import Task, blocks_from_sizes, shared_policy_batch
 from envs.vehicles import Bicycle, lqr_gain
 from envs.weights import resolve_theta0
 from envs.highway import policy as pol
@@ -273,6 +273,8 @@ def build_task(cfg: HighwayConfig, theta0: Any = "pretrained") -> Task:
         sample_phi=sample_phi,
         theta_logprior=lambda th: block_mean_gaussian_logpdf(th, theta0_j, layout, 1.0),
         phi_logprior=phi_logprior, cost=cost, simulate=simulate,
+        # the CNN's test-set batches share one policy's weights; the car's depth MLP gains nothing
+        policy_batch=shared_policy_batch(cost) if net_info.get("kind") == "cnn" else None,
         description=(f"AV {cfg.name}: the ego car overtakes two LQR-driven cars seen through its "
                      "camera; phi = their waypoints; J > J* on a collision or slow driving."),
         metadata=metadata)
