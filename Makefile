@@ -87,6 +87,7 @@ bench: setup
 	$(PY) benchmarks/bench_executors.py
 	$(PY) benchmarks/bench_overhead.py
 	$(PY) benchmarks/bench_fiedler.py
+	$(PY) benchmarks/bench_short_axis.py
 	$(PY) benchmarks/bench_render.py
 	$(PY) benchmarks/bench_vision.py
 	$(PY) benchmarks/bench_march.py

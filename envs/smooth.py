@@ -20,9 +20,39 @@ def softmax(x, sharpness: float, axis=None):
     return jax.nn.logsumexp(sharpness * x, axis=axis) / sharpness
 
 
+SLICED_SUM_MAX = 4  # axes up to this length are summed slice by slice (see square_sum)
+
+
+def square_sum(x, axis: int = -1):
+    """sum(x^2) over `axis`, a short axis (a 2-D or 3-D coordinate) added slice by slice.
+
+    Why: XLA:CPU fuses a reduction over a length-2 minor axis with its consumers (a sigmoid, a
+    logsumexp) into unvectorised loops, up to 30x slower than the sliced sum (measured by
+    benchmarks/bench_short_axis.py); the terms are the same, added in the same order."""
+    if x.shape[axis] > SLICED_SUM_MAX:
+        return jnp.sum(x * x, axis=axis)
+    parts = [jnp.take(x, k, axis=axis) for k in range(x.shape[axis])]
+    total = parts[0] * parts[0]
+    for p in parts[1:]:
+        total = total + p * p
+    return total
+
+
+def pairwise_square_distance(a, b):
+    """a: (..., na, d), b: (..., nb, d) -> (..., na, nb) squared distances |a_i - b_j|^2.
+
+    Summed by coordinate from a's and b's own components, never through an (na, nb, d)
+    difference array (see square_sum for why)."""
+    total = None
+    for k in range(a.shape[-1]):
+        diff = a[..., :, None, k] - b[..., None, :, k]
+        total = diff * diff if total is None else total + diff * diff
+    return total
+
+
 def safe_norm(x, eps: float = 1e-6, axis: int = -1):
     """sqrt(|x|^2 + eps) over `axis`: a Euclidean norm whose gradient stays finite at x = 0."""
-    return jnp.sqrt(jnp.sum(x * x, axis=axis) + eps)
+    return jnp.sqrt(square_sum(x, axis) + eps)
 
 
 def softclip(x, lower, upper, sharpness: float):

@@ -18,7 +18,7 @@ from envs.bezier import bezier
 from envs.dynamics import double_integrator
 from envs.formation.connectivity import fiedler_value, link_weights, pair_index
 from envs.formation.wind import WindGrid, wind_lookup, wind_table
-from envs.smooth import safe_norm, softmax, softmin
+from envs.smooth import softmax, softmin
 
 
 @dataclass(frozen=True)
@@ -70,7 +70,8 @@ def fly(swarm: Swarm, grid: WindGrid, control, wind_weights):
 def pair_distances(swarm: Swarm, positions):
     """positions: (T, n, 2) -> (T, n (n - 1) / 2) distances, i < j, sqrt(|.|^2 + 1e-3) m."""
     i, j = pair_index(swarm.n)
-    return safe_norm(positions[:, i] - positions[:, j], 1e-3)
+    x, y = positions[..., 0], positions[..., 1]     # by component: see envs.smooth.square_sum
+    return jnp.sqrt((x[:, i] - x[:, j]) ** 2 + (y[:, i] - y[:, j]) ** 2 + 1e-3)
 
 
 def cost_terms(swarm: Swarm, positions, link_logits):

@@ -14,7 +14,7 @@ import numpy as np
 from envs.arena import ArenaMixin
 from envs.bezier import bezier
 from envs.dynamics import cap_speed, single_integrator
-from envs.smooth import safe_norm, softclip, softmax, softmin
+from envs.smooth import pairwise_square_distance, softclip, softmax, softmin
 
 
 @dataclass(frozen=True)
@@ -62,7 +62,7 @@ def agent_paths(game: SearchGame, control):
 
 def separations(game: SearchGame, seekers, hiders):
     """seekers: (T, ns, 2), hiders: (T, nh, 2) -> distances: (T, nh, ns), m (safe norm)."""
-    return safe_norm(hiders[:, :, None, :] - seekers[:, None, :, :], game.distance_eps)
+    return jnp.sqrt(pairwise_square_distance(hiders, seekers) + game.distance_eps)
 
 
 def hider_margins(game: SearchGame, distances):
