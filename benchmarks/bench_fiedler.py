@@ -1,10 +1,12 @@
-"""lambda_2 throughput: the pure-jnp Jacobi `fiedler_value` against the old LAPACK eigvalsh one.
+"""lambda_2 throughput: the plain-jnp `fiedler_value` (Householder tridiagonalisation + bisection)
+against LAPACK's eigvalsh.
 
-Why: eigvalsh lowered to the `lapack_ssyevd_ffi` custom call, which deadlocks two concurrent
-batched eighs in one process and was ~70 % of a formation rollout. This times both side by
-side in one process (medians of 5): 15025 = 601 * 25 Laplacians at n = 5 and 10, forward and
-gradient, and the formation5 / formation10 batch cost (100 pairs) with and without gradient,
-and writes benchmarks/results/fiedler.json.
+Why: eigvalsh lowers to the `lapack_ssyevd_ffi` custom call, which deadlocks two concurrent
+batched eighs in one process and pays a call per matrix. This times both side by side in one
+process (medians of 5): 15025 = 601 * 25 Laplacians at n = 5 and 10, forward and gradient, and
+the formation5 / formation10 batch cost (100 pairs) with and without gradient, and writes
+benchmarks/results/fiedler.json. (The Jacobi method used for n <= 6 until 2026-12-17 is in the
+git history; its figures are in that commit's fiedler.json.)
 Run: nice -n 10 .venv/bin/python benchmarks/bench_fiedler.py   (about 1-2 minutes on 2 cores)
 """
 
@@ -34,12 +36,12 @@ PAIRS = 100
 OUT = ROOT / "benchmarks" / "results" / "fiedler.json"
 
 
-def old_fiedler_value(weights):
-    """The replaced implementation: LAPACK eigvalsh (a custom call)."""
+def lapack_fiedler_value(weights):
+    """LAPACK eigvalsh (a custom call)."""
     return jnp.linalg.eigvalsh(laplacian(weights))[..., 1]
 
 
-IMPLEMENTATIONS = {"old_eigvalsh": old_fiedler_value, "new_jacobi": fiedler_value}
+IMPLEMENTATIONS = {"lapack_eigvalsh": lapack_fiedler_value, "tridiagonal": fiedler_value}
 
 
 def median_ms(fn, *args) -> float:
@@ -82,16 +84,17 @@ def main() -> None:
         rows.append(row)
     for row in rows:
         for kind in ("forward", "grad"):
-            row[f"{kind}_speedup"] = row[f"old_eigvalsh_{kind}_ms"] / row[f"new_jacobi_{kind}_ms"]
-    header = (f"{'case':28s} {'old fwd':>9s} {'new fwd':>9s} {'x':>6s} "
-              f"{'old grad':>9s} {'new grad':>9s} {'x':>6s}   (ms, median of {REPEATS})")
+            row[f"{kind}_speedup"] = row[f"lapack_eigvalsh_{kind}_ms"] / row[f"tridiagonal_{kind}_ms"]
+    header = (f"{'case':28s} {'LAPACK fwd':>10s} {'tridiag fwd':>11s} {'x':>6s} "
+              f"{'LAPACK grad':>11s} {'tridiag grad':>12s} {'x':>6s}   (ms, median of {REPEATS})")
     print(header)
     for r in rows:
-        print(f"{r['case']:28s} {r['old_eigvalsh_forward_ms']:9.1f} {r['new_jacobi_forward_ms']:9.1f}"
-              f" {r['forward_speedup']:6.2f} {r['old_eigvalsh_grad_ms']:9.1f}"
-              f" {r['new_jacobi_grad_ms']:9.1f} {r['grad_speedup']:6.2f}")
+        print(f"{r['case']:28s} {r['lapack_eigvalsh_forward_ms']:10.1f} {r['tridiagonal_forward_ms']:11.1f}"
+              f" {r['forward_speedup']:6.2f} {r['lapack_eigvalsh_grad_ms']:11.1f}"
+              f" {r['tridiagonal_grad_ms']:12.1f} {r['grad_speedup']:6.2f}")
     OUT.parent.mkdir(parents=True, exist_ok=True)
     OUT.write_text(json.dumps({
+        "measured_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
         "jax": jax.__version__, "machine": platform.machine(), "cpus": jax.local_device_count(),
         "repeats": REPEATS, "note": "grad: jax.grad of the sum (lambda2 rows); value_and_grad "
         "wrt (theta, phi) of the batch cost sum (formation rows)", "rows": rows}, indent=2) + "\n")

@@ -1,7 +1,7 @@
 """`fiedler_value` (lambda_2 of a weighted Laplacian) without LAPACK: accuracy, gradient, HLO.
 
-Why: the old eigvalsh lowered to a LAPACK FFI custom call that blocks inside XLA's intra-op pool;
-two such jitted computations at once (evaluation thread + sampler) hung the process at 0 % CPU
+Why: eigvalsh lowers to a LAPACK FFI custom call that blocks inside XLA's intra-op pool; two
+such jitted computations at once (evaluation thread + sampler) hung the process at 0 % CPU
 (reproduced with batches of 15000 matrices x 40 calls in two threads). No custom call, no hang;
 tests/test_lapack_guard.py covers the coordinator's guard for tasks that do call LAPACK.
 """
@@ -13,7 +13,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from envs.formation.connectivity import JACOBI_MAX_NODES, fiedler_value
+from envs.formation.connectivity import fiedler_value
+from envs.formation.tridiagonal import smallest_eigenvalue
 
 
 def random_weights(rng, n, count, density=1.0):
@@ -27,7 +28,7 @@ def reference(w):
     return np.linalg.eigvalsh(lap)[..., 1]
 
 
-@pytest.mark.parametrize("n", [2, 3, 5, 10])
+@pytest.mark.parametrize("n", [2, 3, 5, 10, 12])
 def test_matches_float64_eigvalsh(n):
     rng = np.random.default_rng(n)
     w = np.concatenate([random_weights(rng, n, 200), random_weights(rng, n, 200, 0.3)])
@@ -47,7 +48,7 @@ def test_disconnected_and_repeated_eigenvalues(n):
     w = np.stack([complete, split, isolated, np.zeros((n, n), np.float32)])
     got = np.asarray(jax.jit(fiedler_value)(jnp.asarray(w)))
     np.testing.assert_allclose(got, [0.7 * n, 0.0, 0.0, 0.0], atol=1e-5)
-    grad = jax.grad(lambda x: fiedler_value(x).sum())(jnp.asarray(w))
+    grad = jax.jit(jax.grad(lambda x: fiedler_value(x).sum()))(jnp.asarray(w))
     assert np.isfinite(np.asarray(grad)).all()
 
 
@@ -72,11 +73,11 @@ def test_gradient_is_v2_outer_product(n):
     v2 = vecs[..., 1]
     # lambda_2 = v^T (D - A) v, D_ii = sum_j A_ij: d lambda / d A_ij = v_i^2 - v_i v_j
     expected = v2[:, :, None] ** 2 - v2[:, :, None] * v2[:, None, :]
-    got = np.asarray(jax.grad(lambda x: fiedler_value(x).sum())(jnp.asarray(w, jnp.float32)))
+    got = np.asarray(jax.jit(jax.grad(lambda x: fiedler_value(x).sum()))(jnp.asarray(w, jnp.float32)))
     np.testing.assert_allclose(got, expected, atol=2e-5)
     with jax.enable_x64(True):
         direction = random_weights(rng, n, 3)
-        f = lambda x: fiedler_value(x)                          # noqa: E731
+        f = jax.jit(fiedler_value)
         _, tangent = jax.jvp(f, (jnp.asarray(w),), (jnp.asarray(direction),))
         h = 1e-6
         fd = (np.asarray(f(jnp.asarray(w + h * direction)))
@@ -85,7 +86,7 @@ def test_gradient_is_v2_outer_product(n):
         np.testing.assert_allclose(np.asarray(f(jnp.asarray(w))), vals[:, 1], atol=1e-12)
 
 
-@pytest.mark.parametrize("n", [2, JACOBI_MAX_NODES])
+@pytest.mark.parametrize("n", [2, 5, 10])
 def test_lowered_program_has_no_custom_call(n):
     w = jnp.ones((7, n, n))
     for fn in (fiedler_value, jax.grad(lambda x: fiedler_value(x).sum())):
@@ -93,7 +94,17 @@ def test_lowered_program_has_no_custom_call(n):
         assert "custom-call" not in jax.jit(fn).lower(w).compile().as_text()
 
 
-def test_larger_graphs_use_lapack_which_the_coordinator_guards():
-    """n = 10: eigvalsh (faster there); the compiled text carries the marker the guard reads."""
-    w = jnp.ones((7, JACOBI_MAX_NODES + 1, JACOBI_MAX_NODES + 1))
-    assert "lapack_" in jax.jit(fiedler_value).lower(w).compile().as_text()
+@pytest.mark.parametrize("m", [1, 2, 4, 9])
+def test_smallest_eigenvalue_of_general_symmetric_matrices(m):
+    """Indefinite matrices (not Laplacians): the value against float64 eigh, and the gradient
+    (u u^T for the unit eigenvector u) where the smallest eigenvalue is well separated."""
+    rng = np.random.default_rng(m)
+    a = rng.normal(size=(300, m, m))
+    a = (a + np.swapaxes(a, -1, -2)).astype(np.float32)
+    vals, vecs = np.linalg.eigh(a.astype(np.float64))
+    got = np.asarray(jax.jit(smallest_eigenvalue)(jnp.asarray(a)))
+    assert np.abs(got - vals[:, 0]).max() <= 2e-6 * np.abs(vals).max()
+    grad = np.asarray(jax.jit(jax.grad(lambda x: smallest_eigenvalue(x).sum()))(jnp.asarray(a)))
+    separated = (vals[:, 1] - vals[:, 0] > 0.1) if m > 1 else np.ones(300, bool)
+    u = vecs[..., 0]
+    np.testing.assert_allclose(grad[separated], (u[:, :, None] * u[:, None, :])[separated], atol=5e-5)

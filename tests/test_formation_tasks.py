@@ -73,15 +73,17 @@ def test_priors(task):
 
 
 def test_fiedler_value():
+    lam2, grad = jax.jit(fiedler_value), jax.jit(jax.grad(fiedler_value))
     for n in (2, 5, 10):   # complete graph K_n with unit weights: lambda_2 = n
-        assert float(fiedler_value(jnp.ones((n, n)) - jnp.eye(n))) == pytest.approx(n, rel=1e-5)
+        assert float(lam2(jnp.ones((n, n)) - jnp.eye(n))) == pytest.approx(n, rel=1e-5)
         path = jnp.eye(n, k=1) + jnp.eye(n, k=-1)
         expected = 2 * (1 - math.cos(math.pi / n))
-        assert float(fiedler_value(path)) == pytest.approx(expected, abs=1e-5)
+        assert float(lam2(path)) == pytest.approx(expected, abs=1e-5)
     split = jnp.zeros((6, 6)).at[:3, :3].set(1.0).at[3:, 3:].set(1.0)   # two components
-    assert abs(float(fiedler_value(split))) < 1e-5
-    for w in (jnp.ones((5, 5)), jnp.zeros((5, 5)), split):   # repeated eigenvalues
-        assert np.all(np.isfinite(jax.grad(fiedler_value)(w)))
+    assert abs(float(lam2(split))) < 1e-5
+    for w in (jnp.ones((5, 5)), jnp.zeros((5, 5))):   # repeated eigenvalues
+        assert np.all(np.isfinite(grad(w)))
+    assert np.all(np.isfinite(grad(split)))
     sym = symmetric_from_pairs(jnp.arange(1.0, 4.0), 3)
     np.testing.assert_array_equal(sym, [[0, 1, 2], [1, 0, 3], [2, 3, 0]])
 
