@@ -28,7 +28,7 @@ from envs.drone.scene import SCENE_TOP, collision_distance, drone_scene
 from envs.policies import make_cnn_policy
 from envs.render import RenderConfig, look_at, render_rgbd
 from envs.smooth import softmin
-from envs.task import Task, blocks_from_sizes
+from envs.task import Task, blocks_from_sizes, per_policy_cost_grid, shared_policy_batch
 from envs.weights import resolve_theta0
 
 TASKS = {"drone_static": (5, 0), "drone_dynamic": (3, 2)}  # name: (trees, moving trees)
@@ -205,6 +205,8 @@ def make_drone_task(name: str, theta0: Any = "pretrained", **overrides) -> Task:
         theta_logprior=lambda th: priors.block_mean_gaussian_logpdf(th, theta0_j, net.layout, 1.0),
         phi_logprior=lambda ph: phi_logprior(cfg, ph),
         cost=cost, simulate=simulate,
+        # one CNN's weights shared by its batch: 0.59-0.68x the flat batch (bench_cost_grid.py)
+        cost_grid=per_policy_cost_grid(cost), policy_batch=shared_policy_batch(cost),
         description=(f"Drone landing ({'moving' if cfg.n_moving else 'static'} trees): a CNN "
                      "policy on 32x32 RGB-D flies through trees in wind to the pad at the origin; "
                      "J > 6.5 on a collision or landing far from the pad."),
