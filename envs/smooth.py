@@ -27,8 +27,9 @@ def square_sum(x, axis: int = -1):
     """sum(x^2) over `axis`, a short axis (a 2-D or 3-D coordinate) added slice by slice.
 
     Why: XLA:CPU fuses a reduction over a length-2 minor axis with its consumers (a sigmoid, a
-    logsumexp) into unvectorised loops, up to 30x slower than the sliced sum (measured by
-    benchmarks/bench_short_axis.py); the terms are the same, added in the same order."""
+    logsumexp) into unvectorised loops: 2-10x slower than summing by coordinate in the pairwise
+    cases of benchmarks/bench_short_axis.py (which times pairwise_square_distance, not this
+    function); the terms are the same, added in the same order."""
     if x.shape[axis] > SLICED_SUM_MAX:
         return jnp.sum(x * x, axis=axis)
     parts = [jnp.take(x, k, axis=axis) for k in range(x.shape[axis])]
