@@ -4,15 +4,17 @@
 Why: one vmap over 1000 rendered rollouts ran at about 1.2 s per highway rollout against 0.28 s
 for one rollout alone; the evaluator's batches (a lax.map over vmapped chunks) pick the batch
 size that keeps a rollout's working set small. Each task evaluates theta0 on the same
-`--samples` prior draws for every batch size, in one process, side by side (medians of
-`--repeats` after the compile). Run: nice .venv/bin/python benchmarks/bench_eval_batch.py
-[--tasks highway,...] [--samples 64] [--batch-sizes 0,16,4,1]  ->  benchmarks/results/eval_batch.json
+`--samples` prior draws for every batch size, in one process, side by side (all sizes compiled
+first, then `--repeats` calls of each, interleaved; medians and ratios to the first size).
+Run: nice .venv/bin/python benchmarks/bench_eval_batch.py [--tasks highway,...] [--samples 64]
+[--batch-sizes 0,16,4,1] [--out F]  ->  benchmarks/results/eval_batch.json
 (results: eval_batch_highway_run1.json has batch sizes 0 (= 64), 16, 4; eval_batch.json 4, 1, 2, 8)
 
 `--measure workers`: the wall time of a whole PolicyEvaluator pass (failures + test set) with
-`evaluation.workers` = 1 against 2 (`--workers`), per task with its own `evaluation.batch_size`,
-alternating the layouts, medians  ->  benchmarks/results/eval_workers.json. One compiled
-evaluation call keeps about one core busy; `workers` shards the set over threads.
+`evaluation.workers` = 1 against 2 (`--workers`), per task with its own `evaluation.batch_size`
+(or every one of `--batch-sizes`), alternating the layouts, medians
+->  benchmarks/results/eval_workers.json. One compiled evaluation call keeps about one core busy;
+`workers` shards the set over threads.
 """
 
 from __future__ import annotations
@@ -46,27 +48,33 @@ def time_batch_sizes(name: str, samples: int, batch_sizes: list[int], repeats: i
     k_theta, k_phi = jax.random.split(jax.random.PRNGKey(0))
     theta = np.asarray(task.init_theta(k_theta, 1)[0])
     phis = np.asarray(task.sample_phi(k_phi, samples))
-    rows, reference = [], None
-    for b in batch_sizes:
-        fn = policy_costs_fn(name, b)
+    fns, first, costs = {}, {}, {}
+    for b in batch_sizes:  # compile (and check) every size first, then time them interleaved
+        fns[b] = policy_costs_fn(name, b)
         t0 = time.perf_counter()
-        costs = np.asarray(jax.block_until_ready(fn(theta, phis)))
-        first = time.perf_counter() - t0
-        times = []
-        for _ in range(repeats):
+        costs[b] = np.asarray(jax.block_until_ready(fns[b](theta, phis)))
+        first[b] = time.perf_counter() - t0
+    times = {b: [] for b in batch_sizes}
+    for _ in range(repeats):  # alternate, so that drift of the shared host hits every size alike
+        for b in batch_sizes:
             t0 = time.perf_counter()
-            jax.block_until_ready(fn(theta, phis))
-            times.append(time.perf_counter() - t0)
-        reference = costs if reference is None else reference
+            jax.block_until_ready(fns[b](theta, phis))
+            times[b].append(time.perf_counter() - t0)
+    rows, base = [], statistics.median(times[batch_sizes[0]])
+    for b in batch_sizes:
+        median = statistics.median(times[b])
         rows.append({"task": name, "batch_size": b, "samples": samples,
-                     "s_per_rollout": statistics.median(times) / samples, "all_s": times,
-                     "first_call_s": first,
-                     "max_abs_diff_to_first": float(np.max(np.abs(costs - reference)))})
+                     "s_per_rollout": median / samples, "all_s": times[b], "ratio_to_first": median / base,
+                     "first_call_s": first[b],
+                     "max_abs_diff_to_first": float(np.max(np.abs(costs[b] - costs[batch_sizes[0]])))})
         print(json.dumps(rows[-1]), flush=True)
     return rows
 
 
-def time_workers(name: str, num_test: int, workers: list[int], repeats: int) -> list[dict]:
+def time_workers(name: str, num_test: int, workers: list[int], repeats: int,
+                 batch_sizes: list[int] | None = None) -> list[dict]:
+    """Whole PolicyEvaluator passes for every (workers, batch size) layout, interleaved; batch
+    sizes default to the task config's `evaluation.batch_size`."""
     import jax
     import numpy as np
 
@@ -75,30 +83,30 @@ def time_workers(name: str, num_test: int, workers: list[int], repeats: int) -> 
     from pipeline.evaluator import PolicyEvaluator
 
     task = make_task(name)
-    batch_size = load_config(name).evaluation.batch_size
+    layouts = [(w, b) for w in workers for b in (batch_sizes or [load_config(name).evaluation.batch_size])]
     k_theta, k_phi = jax.random.split(jax.random.PRNGKey(0))
     theta = np.asarray(task.init_theta(k_theta, 1)[0])
     phis = np.asarray(task.sample_phi(k_phi, num_test + NUM_FAILURES))
     evaluators, first, costs = {}, {}, {}
-    for w in workers:
-        evaluators[w] = PolicyEvaluator(task, NUM_FAILURES, num_test, batch_size, False, w)
+    for w, b in layouts:
+        evaluators[w, b] = PolicyEvaluator(task, NUM_FAILURES, num_test, b, False, w)
         t0 = time.perf_counter()
-        costs[w] = np.concatenate(evaluators[w].costs(theta, phis[:NUM_FAILURES], phis[NUM_FAILURES:]))
-        first[w] = time.perf_counter() - t0
-    times = {w: [] for w in workers}
+        costs[w, b] = np.concatenate(evaluators[w, b].costs(theta, phis[:NUM_FAILURES], phis[NUM_FAILURES:]))
+        first[w, b] = time.perf_counter() - t0
+    times = {layout: [] for layout in layouts}
     for _ in range(repeats):  # alternate, so that load on the machine hits every layout alike
-        for w in workers:
+        for layout in layouts:
             t0 = time.perf_counter()
-            evaluators[w].costs(theta, phis[:NUM_FAILURES], phis[NUM_FAILURES:])
-            times[w].append(time.perf_counter() - t0)
-    base = statistics.median(times[workers[0]])
+            evaluators[layout].costs(theta, phis[:NUM_FAILURES], phis[NUM_FAILURES:])
+            times[layout].append(time.perf_counter() - t0)
+    base = statistics.median(times[layouts[0]])
     rows = []
-    for w in workers:
-        median = statistics.median(times[w])
-        rows.append({"task": name, "workers": w, "batch_size": batch_size, "rollouts": num_test + NUM_FAILURES,
-                     "median_s": median, "all_s": times[w], "ratio_to_first": median / base,
-                     "first_call_s": first[w],
-                     "max_abs_diff_to_first": float(np.max(np.abs(costs[w] - costs[workers[0]])))})
+    for w, b in layouts:
+        median = statistics.median(times[w, b])
+        rows.append({"task": name, "workers": w, "batch_size": b, "rollouts": num_test + NUM_FAILURES,
+                     "median_s": median, "all_s": times[w, b], "ratio_to_first": median / base,
+                     "first_call_s": first[w, b],
+                     "max_abs_diff_to_first": float(np.max(np.abs(costs[w, b] - costs[layouts[0]])))})
         print(json.dumps(rows[-1]), flush=True)
     return rows
 
@@ -118,8 +126,11 @@ def main() -> None:
     parser.add_argument("--tasks", default=None, help="default: " + "; ".join(
         f"{tasks} ({measure})" for measure, (tasks, _) in DEFAULTS.items()))
     parser.add_argument("--samples", type=int, default=64)
-    parser.add_argument("--batch-sizes", default="0,16,4,1")
+    parser.add_argument("--batch-sizes", default=None,
+                        help="default: 0,16,4,1 (batch); the task config's (workers)")
     parser.add_argument("--workers", default="1,2")
+    parser.add_argument("--out", type=Path, default=None,
+                        help=f"results file (default: {OUT.name}, or {OUT_WORKERS.name} for --measure workers)")
     parser.add_argument("--repeats", type=int, default=None, help="default: " + ", ".join(
         f"{repeats} ({measure})" for measure, (_, repeats) in DEFAULTS.items()))
     args = parser.parse_args()
@@ -130,14 +141,17 @@ def main() -> None:
     tasks, repeats = (args.tasks or default_tasks).split(","), args.repeats or default_repeats
     if args.measure == "workers":
         workers = [int(w) for w in args.workers.split(",")]
-        rows = [r for name in tasks for r in time_workers(name, args.samples - NUM_FAILURES, workers, repeats)]
-        save_rows(rows, OUT_WORKERS)
+        sizes = [int(b) for b in args.batch_sizes.split(",")] if args.batch_sizes else None
+        rows = [r for name in tasks
+                for r in time_workers(name, args.samples - NUM_FAILURES, workers, repeats, sizes)]
+        save_rows(rows, args.out or OUT_WORKERS)
         for r in rows:
-            print(f"{r['task']:14s} workers {r['workers']}: {r['median_s']:.3f} s ({r['ratio_to_first']:.2f}x)")
+            print(f"{r['task']:14s} workers {r['workers']} batch {r['batch_size']}: {r['median_s']:.3f} s "
+                  f"({r['ratio_to_first']:.2f}x)")
         return
-    sizes = [int(b) for b in args.batch_sizes.split(",")]
+    sizes = [int(b) for b in (args.batch_sizes or "0,16,4,1").split(",")]
     rows = [r for name in tasks for r in time_batch_sizes(name, args.samples, sizes, repeats)]
-    save_rows(rows, OUT)
+    save_rows(rows, args.out or OUT)
     for r in rows:
         print(f"{r['task']:14s} batch {r['batch_size']:4d}: {r['s_per_rollout']:.4f} s per rollout")
 
