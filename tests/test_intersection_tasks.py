@@ -155,3 +155,15 @@ def test_theta0_file_errors(tmp_path, monkeypatch):
     weights.save_theta0(weights.weights_path("intersection"), THETA0, {"method": "test"})
     t = itask.make_intersection_task(render=SMALL, horizon=2)
     assert np.all(np.asarray(t.init_theta(jax.random.key(0), 1))[0] == THETA0)
+
+
+def test_test_set_batch_shares_the_policy_and_equals_the_per_sample_costs(task):
+    """The evaluator's J of one policy (Task.policy_costs, the shared-weight batch) equals J
+    sample by sample: same task, same costs, only the batching differs."""
+    assert task.policy_batch is not None and task.cost_grid is None
+    phis = task.sample_phi(jax.random.key(5), 3)
+    theta = jnp.asarray(THETA0)
+    batched = np.asarray(jax.jit(task.policy_costs)(theta, phis))
+    single = np.asarray([jax.jit(task.cost)(theta, p) for p in phis])
+    assert batched.shape == (3,) and np.all(np.isfinite(batched))
+    np.testing.assert_allclose(batched, single, rtol=1e-5, atol=1e-5)

@@ -21,7 +21,7 @@ from envs.intersection import scene
 from envs.policies import make_cnn_policy
 from envs.render import RenderConfig, render_rgbd
 from envs.render.objects import CAR_HEIGHT, CAR_LENGTH, CAR_WIDTH
-from envs.task import Task, blocks_from_sizes
+from envs.task import Task, blocks_from_sizes, shared_policy_batch
 from envs.vehicles import Bicycle, bicycle_step, dlqr, linearised
 from envs.weights import resolve_theta0
 
@@ -183,6 +183,10 @@ def make_intersection_task(name: str = TASK_NAME, *, render: RenderConfig | None
     phi_blocks = blocks_from_sizes([(n, 2 * N_WAYPOINTS, "m", f"{n} car: waypoint offsets "
                                      "[dx0, dy0, ..., dx4, dy4] from its start, world frame")
                                     for n in OTHER_NAMES])
+
+    def cost(theta, phi):
+        return cost_and_out(theta, phi)[0]
+
     return Task(
         name=name, theta_dim=net.size, phi_dim=nominal.shape[0], failure_level=FAILURE_LEVEL,
         theta_blocks=theta_blocks, phi_blocks=phi_blocks,
@@ -190,8 +194,10 @@ def make_intersection_task(name: str = TASK_NAME, *, render: RenderConfig | None
         sample_phi=lambda key, n: priors.gaussian_sample(key, n, nominal, phi_std, nominal.shape[0]),
         theta_logprior=lambda theta: priors.block_mean_gaussian_logpdf(theta, theta0_j, net.layout,
                                                                        1.0),
-        phi_logprior=phi_logprior, cost=lambda theta, phi: cost_and_out(theta, phi)[0],
-        simulate=simulate,
+        phi_logprior=phi_logprior, cost=cost, simulate=simulate,
+        # the test-set batches share one policy's weights: 0.87x the flat batch; the samplers' grids
+        # were slower per policy (1.17x, 1.50x) and keep the flat batch (bench_cost_grid.py, docs/vision.md)
+        policy_batch=shared_policy_batch(cost),
         description=("AV intersection: a CNN policy (RGB-D 32x32 + speed -> [a, delta]) drives "
                      "the ego across an uncontrolled crossing past 3 cars whose LQR-tracked "
                      "waypoints are phi; J > 11 on a collision in the crossing or no progress."),
