@@ -29,8 +29,9 @@ l2c:
 evaluation:
   test_set_size: 1000   # one evaluation = 1000 forward rollouts, ~0.26 s each on 1 CPU core (~4-5 min)
   test_every: 5         # rounds 5 and 10 (and the last): 2 evaluations per run
-  batch_size: 4         # rollouts per compiled call: highway, 64 samples side by side: 0.33 s per
-                        # rollout in batches of 4, 0.51 s in one batch of 64 (benchmarks/bench_eval_batch.py)
+  batch_size: 8         # rollouts per compiled call. A whole evaluator pass over 64 samples with 2 workers,
+                        # interleaved: batches of 8 took 0.95x the time of 4, equal costs (drone_static, 2026-12-21,
+                        # benchmarks/bench_eval_batch.py, docs/vision.md)
   workers: 2            # shards of the test set evaluated side by side, one per core of a 2-core laptop
 ray:                  # executor=ray only
   address: null       # null: $RAY_ADDRESS if set, else start a local Ray on this machine's cores
