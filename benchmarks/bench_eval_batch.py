@@ -8,13 +8,15 @@ size that keeps a rollout's working set small. Each task evaluates theta0 on the
 first, then `--repeats` calls of each, interleaved; medians and ratios to the first size).
 Run: nice .venv/bin/python benchmarks/bench_eval_batch.py [--tasks highway,...] [--samples 64]
 [--batch-sizes 0,16,4,1] [--out F]  ->  benchmarks/results/eval_batch.json
-(results: eval_batch_highway_run1.json has batch sizes 0 (= 64), 16, 4; eval_batch.json 4, 1, 2, 8)
+(results: eval_batch_highway_run1.json has batch sizes 0 (= 64), 16, 4; eval_batch.json 4, 1, 2, 8;
+eval_batch_shared_weights.json 4, 8, 16, 0 after the shared-weight batch, 2026-12-21)
 
 `--measure workers`: the wall time of a whole PolicyEvaluator pass (failures + test set) with
 `evaluation.workers` = 1 against 2 (`--workers`), per task with its own `evaluation.batch_size`
 (or every one of `--batch-sizes`), alternating the layouts, medians
-->  benchmarks/results/eval_workers.json. One compiled evaluation call keeps about one core busy;
-`workers` shards the set over threads.
+->  benchmarks/results/eval_workers.json (eval_workers_batch_4_vs_8.json: 2 workers, batch 4
+against 8). One compiled evaluation call keeps about one core busy; `workers` shards the set
+over threads.
 """
 
 from __future__ import annotations
