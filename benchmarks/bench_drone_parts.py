@@ -1,0 +1,93 @@
+"""Where a drone rollout's forward time goes: the renders, their soft shadows, the CNN, the rest.
+
+Why: drone_static's forward pass misses issue 5's goal (0.195 s, half the paper's GPU 0.39 s) by
+about 10 %; this splits one rollout J(theta0, phi) into the 70 renders along its own trajectory
+(with and without the shadow march) and the 70 CNN calls on its own images, in one process with
+bench_vision's threading, interleaved medians. Run: .venv/bin/python benchmarks/bench_drone_parts.py
+[--tasks drone_static,drone_dynamic] [--repeats 9]  ->  benchmarks/results/drone_parts.json
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import os
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+OUT = ROOT / "benchmarks" / "results" / "drone_parts.json"
+
+
+def measure(name: str, repeats: int) -> dict:
+    import jax
+
+    from bench_grasp_floor import interleaved_medians
+    from envs import make_task
+    from envs.drone import task as drone
+
+    task = make_task(name)
+    n_trees, n_moving = drone.TASKS[name]
+    cfg = drone.DroneConfig(name, n_trees, n_moving)
+    k_theta, k_phi = jax.random.split(jax.random.PRNGKey(0))  # bench_vision's theta and phi
+    theta, phi = task.init_theta(k_theta, 1)[0], task.sample_phi(k_phi, 1)[0]
+    net = drone.drone_network()
+    traj = jax.jit(task.simulate)(theta, phi)
+    _, _, wind = drone.split_phi(cfg, phi)
+    start = jax.numpy.asarray(drone.START, phi.dtype)
+    states = jax.numpy.concatenate([start[None], traj["state"][:-1]])  # what each step rendered from
+    trees = jax.numpy.concatenate([drone.split_phi(cfg, phi)[0][None], traj["trees"][:-1]])
+
+    def renders(c):
+        """The rollout's renders, one per step, as one scan (the sum keeps them all live)."""
+        def step(acc, st):
+            image, extra, _ = drone.observe(c, st[0], st[1], wind)
+            return acc + image.sum() + extra.sum(), image
+        return jax.jit(lambda s, t: jax.lax.scan(step, 0.0, (s, t)))
+
+    no_shadows = dataclasses.replace(cfg, render=dataclasses.replace(cfg.render, shadow_steps=0))
+    render_f, render_plain_f = renders(cfg), renders(no_shadows)
+    _, images = render_f(states, trees)
+    extras = jax.vmap(lambda s, t: drone.observe(cfg, s, t, wind)[1])(states, trees)
+
+    def cnn_step(acc, x):
+        return acc + drone.policy_action(net, theta, x[0], x[1]).sum(), None
+
+    cnn_f = jax.jit(lambda ims, ex: jax.lax.scan(cnn_step, 0.0, (ims, ex))[0])
+    cost_f = jax.jit(task.cost)
+    ms = interleaved_medians({
+        "cost_forward": lambda: cost_f(theta, phi),
+        "renders": lambda: render_f(states, trees),
+        "renders_without_shadows": lambda: render_plain_f(states, trees),
+        "cnn": lambda: cnn_f(images, extras),
+    }, repeats)
+    ms["rest"] = ms["cost_forward"] - ms["renders"] - ms["cnn"]
+    return {"steps": cfg.horizon, "trees": n_trees, "ms": ms,
+            "shadow_share_of_cost": (ms["renders"] - ms["renders_without_shadows"]) / ms["cost_forward"]}
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--tasks", default="drone_static,drone_dynamic")
+    parser.add_argument("--repeats", type=int, default=9)
+    args = parser.parse_args()
+    from bench_vision import write_results
+    from pipeline.runtime import configure_jax
+
+    configure_jax()
+    load = os.getloadavg()
+    results = {}
+    for name in args.tasks.split(","):
+        r = results[name] = measure(name, args.repeats)
+        print(f"{name}: " + ", ".join(f"{k} {v:.1f} ms" for k, v in r["ms"].items())
+              + f"; shadows {100 * r['shadow_share_of_cost']:.0f} % of J", flush=True)
+    write_results(OUT, {"benchmark": "drone_rollout_parts", "statistic": f"median of {args.repeats}, interleaved",
+                        "measured_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+                        "load_average_at_start": load, "results": results})
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
