@@ -37,8 +37,9 @@ evaluation:
   test_set_size: 1000
   test_every: 5
   batch_size: 4         # rollouts per compiled call. A whole evaluator pass over 64 samples with 2 workers,
-                        # interleaved: batches of 8 took 1.03x the time of 4 (2026-12-21), so 4 stays
-                        # (benchmarks/bench_eval_batch.py, docs/vision.md)
+                        # interleaved: batches of 8 took 1.03x the time of 4 (flat batch), 0.94x and 0.98x
+                        # (shared-weight batch), all inside the host's noise, so 4 stays (2026-12-21,
+                        # benchmarks/bench_eval_batch.py, docs/vision.md)
   workers: 2            # shards of the test set evaluated side by side, one per core of a 2-core laptop
 ray:                  # executor=ray only
   address: null       # null: $RAY_ADDRESS if set, else start a local Ray on this machine's cores
