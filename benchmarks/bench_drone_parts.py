@@ -3,8 +3,10 @@
 Why: drone_static's forward pass misses issue 5's goal (0.195 s, half the paper's GPU 0.39 s) by
 about 10 %; this splits one rollout J(theta0, phi) into the 70 renders along its own trajectory
 (with and without the shadow march) and the 70 CNN calls on its own images, in one process with
-bench_vision's threading, interleaved medians. Run: .venv/bin/python benchmarks/bench_drone_parts.py
-[--tasks drone_static,drone_dynamic] [--repeats 9]  ->  benchmarks/results/drone_parts.json
+bench_vision's threading, interleaved medians; and the renders with shorter shadow marches (which
+would change the images, so theta0 too), with how far their RGB moves. Run:
+.venv/bin/python benchmarks/bench_drone_parts.py [--tasks drone_static,drone_dynamic] [--repeats 9]
+[--shadow-steps 12,8]  ->  benchmarks/results/drone_parts.json
 """
 
 from __future__ import annotations
@@ -21,7 +23,7 @@ sys.path.insert(0, str(ROOT))
 OUT = ROOT / "benchmarks" / "results" / "drone_parts.json"
 
 
-def measure(name: str, repeats: int) -> dict:
+def measure(name: str, repeats: int, shadow_steps: list[int]) -> dict:
     import jax
 
     from bench_grasp_floor import interleaved_medians
@@ -47,9 +49,16 @@ def measure(name: str, repeats: int) -> dict:
             return acc + image.sum() + extra.sum(), image
         return jax.jit(lambda s, t: jax.lax.scan(step, 0.0, (s, t)))
 
-    no_shadows = dataclasses.replace(cfg, render=dataclasses.replace(cfg.render, shadow_steps=0))
-    render_f, render_plain_f = renders(cfg), renders(no_shadows)
+    def with_shadow_steps(k):
+        return dataclasses.replace(cfg, render=dataclasses.replace(cfg.render, shadow_steps=k))
+
+    render_f, render_plain_f = renders(cfg), renders(with_shadow_steps(0))
     _, images = render_f(states, trees)
+    # shorter shadow marches (each would change the images, hence theta0): their time and how far
+    # their RGB moves from the task's own along this trajectory
+    alternatives = {k: renders(with_shadow_steps(k)) for k in shadow_steps}
+    rgb_change = {k: float(jax.numpy.max(jax.numpy.abs(f(states, trees)[1][..., 1:] - images[..., 1:])))
+                  for k, f in alternatives.items()}
     extras = jax.vmap(lambda s, t: drone.observe(cfg, s, t, wind)[1])(states, trees)
 
     def cnn_step(acc, x):
@@ -62,9 +71,11 @@ def measure(name: str, repeats: int) -> dict:
         "renders": lambda: render_f(states, trees),
         "renders_without_shadows": lambda: render_plain_f(states, trees),
         "cnn": lambda: cnn_f(images, extras),
+        **{f"renders_with_{k}_shadow_steps": (lambda f=f: f(states, trees)) for k, f in alternatives.items()},
     }, repeats)
     ms["rest"] = ms["cost_forward"] - ms["renders"] - ms["cnn"]
-    return {"steps": cfg.horizon, "trees": n_trees, "ms": ms,
+    return {"steps": cfg.horizon, "trees": n_trees, "shadow_steps": cfg.render.shadow_steps, "ms": ms,
+            "max_rgb_change_with_shadow_steps": rgb_change,
             "shadow_share_of_cost": (ms["renders"] - ms["renders_without_shadows"]) / ms["cost_forward"]}
 
 
@@ -72,6 +83,7 @@ def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--tasks", default="drone_static,drone_dynamic")
     parser.add_argument("--repeats", type=int, default=9)
+    parser.add_argument("--shadow-steps", default="12,8", help="shorter shadow marches to time as well")
     args = parser.parse_args()
     from bench_vision import write_results
     from pipeline.runtime import configure_jax
@@ -80,9 +92,11 @@ def main() -> int:
     load = os.getloadavg()
     results = {}
     for name in args.tasks.split(","):
-        r = results[name] = measure(name, args.repeats)
+        steps = [int(k) for k in args.shadow_steps.split(",") if k]
+        r = results[name] = measure(name, args.repeats, steps)
         print(f"{name}: " + ", ".join(f"{k} {v:.1f} ms" for k, v in r["ms"].items())
-              + f"; shadows {100 * r['shadow_share_of_cost']:.0f} % of J", flush=True)
+              + f"; shadows {100 * r['shadow_share_of_cost']:.0f} % of J; max RGB change "
+              + str(r["max_rgb_change_with_shadow_steps"]), flush=True)
     write_results(OUT, {"benchmark": "drone_rollout_parts", "statistic": f"median of {args.repeats}, interleaved",
                         "measured_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
                         "load_average_at_start": load, "results": results})
