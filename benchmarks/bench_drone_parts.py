@@ -1,7 +1,7 @@
 """Where a drone rollout's forward time goes: the renders, their soft shadows, the CNN, the rest.
 
-Why: drone_static's forward pass misses issue 5's goal (0.195 s, half the paper's GPU 0.39 s) by
-about 10 %; this splits one rollout J(theta0, phi) into the 70 renders along its own trajectory
+Why: drone_static's forward pass sits at issue 5's goal (0.195 s, half the paper's GPU 0.39 s),
+about 10 % over it in bench_vision; this splits one rollout J(theta0, phi) into the 70 renders along its own trajectory
 (with and without the shadow march) and the 70 CNN calls on its own images, in one process with
 bench_vision's threading, interleaved medians; and the renders with shorter shadow marches (which
 would change the images, so theta0 too), with how far their RGB moves. Run:
@@ -25,6 +25,7 @@ OUT = ROOT / "benchmarks" / "results" / "drone_parts.json"
 
 def measure(name: str, repeats: int, shadow_steps: list[int]) -> dict:
     import jax
+    import jax.numpy as jnp
 
     from bench_grasp_floor import interleaved_medians
     from envs import make_task
@@ -38,28 +39,28 @@ def measure(name: str, repeats: int, shadow_steps: list[int]) -> dict:
     net = drone.drone_network()
     traj = jax.jit(task.simulate)(theta, phi)
     _, _, wind = drone.split_phi(cfg, phi)
-    start = jax.numpy.asarray(drone.START, phi.dtype)
-    states = jax.numpy.concatenate([start[None], traj["state"][:-1]])  # what each step rendered from
-    trees = jax.numpy.concatenate([drone.split_phi(cfg, phi)[0][None], traj["trees"][:-1]])
+    start = jnp.asarray(drone.START, phi.dtype)
+    states = jnp.concatenate([start[None], traj["state"][:-1]])  # what each step rendered from
+    trees = jnp.concatenate([drone.split_phi(cfg, phi)[0][None], traj["trees"][:-1]])
 
     def renders(c):
-        """The rollout's renders, one per step, as one scan (the sum keeps them all live)."""
+        """The rollout's renders, one per step, as one scan (the sum keeps them all live);
+        -> (sum, (images, extras)), the CNN's inputs."""
         def step(acc, st):
             image, extra, _ = drone.observe(c, st[0], st[1], wind)
-            return acc + image.sum() + extra.sum(), image
+            return acc + image.sum() + extra.sum(), (image, extra)
         return jax.jit(lambda s, t: jax.lax.scan(step, 0.0, (s, t)))
 
     def with_shadow_steps(k):
         return dataclasses.replace(cfg, render=dataclasses.replace(cfg.render, shadow_steps=k))
 
     render_f, render_plain_f = renders(cfg), renders(with_shadow_steps(0))
-    _, images = render_f(states, trees)
+    _, (images, extras) = render_f(states, trees)
     # shorter shadow marches (each would change the images, hence theta0): their time and how far
     # their RGB moves from the task's own along this trajectory
     alternatives = {k: renders(with_shadow_steps(k)) for k in shadow_steps}
-    rgb_change = {k: float(jax.numpy.max(jax.numpy.abs(f(states, trees)[1][..., 1:] - images[..., 1:])))
+    rgb_change = {k: float(jnp.max(jnp.abs(f(states, trees)[1][0][..., 1:] - images[..., 1:])))
                   for k, f in alternatives.items()}
-    extras = jax.vmap(lambda s, t: drone.observe(cfg, s, t, wind)[1])(states, trees)
 
     def cnn_step(acc, x):
         return acc + drone.policy_action(net, theta, x[0], x[1]).sum(), None
