@@ -98,6 +98,7 @@ bench: setup
 	$(PY) benchmarks/bench_eval_batch.py --measure workers
 
 mlflow-ui: setup
+	$(PY) -c "from pipeline.tracking import default_tracking_uri, open_client; open_client(default_tracking_uri())"
 	MLFLOW_SERVER_ENABLE_JOB_EXECUTION=false $(VENV)/bin/mlflow ui --backend-store-uri sqlite:///mlflow.db \
 		--host 127.0.0.1 --port $(MLFLOW_PORT) --workers 1
 

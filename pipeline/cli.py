@@ -356,9 +356,9 @@ def _export_finished_run(run_dir, summary: dict) -> int:
         return 1
     mlflow_info = summary.get("mlflow") or {}
     if mlflow_info.get("run_id"):
-        from mlflow.tracking import MlflowClient
+        from pipeline.tracking import open_client
 
-        MlflowClient(tracking_uri=mlflow_info["tracking_uri"]).log_artifacts(
+        open_client(mlflow_info["tracking_uri"]).log_artifacts(
             mlflow_info["run_id"], str(bundle), artifact_path="bundle")
     print(f"bundle {bundle}")
     return 0

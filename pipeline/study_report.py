@@ -186,17 +186,17 @@ def write_report(folder: Path, out_dir: Path | None = None, tracker=None, consol
                  runtime_trials: int = 100, runtime_tasks=RUNTIME_TASKS) -> Path:
     """Build docs/results/ (figures, CSV tables) and docs/results.md from study `folder`."""
     import pandas as pd
-    from mlflow.tracking import MlflowClient
 
     from hardware_export.atomic import atomic_path, write_json
     from pipeline.study_figures import comparison_figure, convergence_figure
+    from pipeline.tracking import open_client
 
     folder = Path(folder)
     study = json.loads((folder / "study.json").read_text())
     out_dir = Path(out_dir) if out_dir else project_dir() / "docs" / "results"
     plan = study["plan"]
     tasks = [t for t in plan["tasks"] if t in study["sweeps"]]
-    client = MlflowClient(tracking_uri=study["tracking_uri"])
+    client = open_client(study["tracking_uri"])
     cells = collect_cells(study, client)
     table = summarise(cells, tasks, plan["methods"])
     claims = orderings(table)

@@ -7,6 +7,7 @@ with file artifacts under <project dir>/mlartifacts; nothing needs to be started
 from __future__ import annotations
 
 import contextlib
+import fcntl
 import functools
 import math
 import signal
@@ -20,6 +21,24 @@ from pipeline.runtime import project_dir
 
 def default_tracking_uri() -> str:
     return f"sqlite:///{project_dir() / 'mlflow.db'}"
+
+
+def open_client(uri: str):
+    """MlflowClient for `uri`; an SQLite store is opened under an exclusive lock on <db>.lock.
+
+    Why: opening an SQLite store creates and migrates its tables, and two processes doing that at
+    once (two `make experiment` on a fresh checkout) leave the database half-migrated for good:
+    every later open fails (4 of 4 simultaneous first opens did, 2026-12-21)."""
+    from mlflow.tracking import MlflowClient
+
+    prefix = "sqlite:///"
+    if not uri.startswith(prefix):
+        return MlflowClient(tracking_uri=uri)
+    db = Path(uri[len(prefix):])
+    db.parent.mkdir(parents=True, exist_ok=True)
+    with open(db.with_name(db.name + ".lock"), "a") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)  # released when the file closes
+        return MlflowClient(tracking_uri=uri)
 
 
 @contextlib.contextmanager
@@ -73,10 +92,9 @@ class MlflowTracker:
     def __init__(self, uri: str | None, experiment: str, run_name: str, tags: Mapping[str, str],
                  resume_run_id: str | None = None, parent_run_id: str | None = None):
         import mlflow
-        from mlflow.tracking import MlflowClient
 
         self.uri = uri or default_tracking_uri()
-        self._client = MlflowClient(tracking_uri=self.uri)
+        self._client = open_client(self.uri)
         if resume_run_id is not None:  # continue an interrupted run: same run, status RUNNING again
             try:
                 run = self._client.get_run(resume_run_id)

@@ -150,3 +150,33 @@ def test_ctrl_c_during_an_mlflow_write_waits_for_the_write(tmp_path):
     client = MlflowClient(tracking_uri=tracker.uri)
     assert [m.step for m in client.get_metric_history(tracker.run_id, "tau")] == [1]
     assert client.get_run(tracker.run_id).info.status == "KILLED"
+
+
+_OPEN_AT_ONCE = """
+import sys, time
+import mlflow.tracking  # imported before the common start, so the four opens do meet
+from pipeline.tracking import open_client
+uri, start_at = sys.argv[1], float(sys.argv[2])
+while time.time() < start_at:
+    time.sleep(0.002)
+client = open_client(uri)
+client.create_experiment(sys.argv[3])
+"""
+
+
+def test_first_opens_of_a_fresh_sqlite_store_at_once_leave_it_usable(tmp_path):
+    """Two `make experiment` on a fresh checkout both create and migrate mlflow.db; unlocked,
+    4 of 4 simultaneous first opens failed and left the database half-migrated for good."""
+    import subprocess
+    import sys
+    import time
+
+    uri = f"sqlite:///{tmp_path / 'mlflow.db'}"
+    start_at = str(time.time() + 12.0)  # after all four have imported MLflow
+    procs = [subprocess.Popen([sys.executable, "-c", _OPEN_AT_ONCE, uri, start_at, f"e{i}"],
+                              stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+             for i in range(4)]
+    outputs = [p.communicate(timeout=120)[0] for p in procs]
+    assert [p.returncode for p in procs] == [0] * 4, "\n".join(o[-2000:] for o in outputs)
+    names = {e.name for e in MlflowClient(tracking_uri=uri).search_experiments()}
+    assert {"e0", "e1", "e2", "e3"} <= names
