@@ -18,15 +18,19 @@ _TRACE_LOCK = threading.Lock()
 
 
 def _signature(args) -> tuple:
+    """Shape and dtype of each array leaf; the value of every other leaf (a Python scalar may be
+    a static argument, baked into the executable: the evaluator's failure level is one)."""
     import jax
+    import numpy as np
 
-    return tuple((getattr(a, "shape", ()), str(getattr(a, "dtype", type(a).__name__)))
+    return tuple((a.shape, str(a.dtype)) if isinstance(a, (np.ndarray, jax.Array))
+                 else (type(a).__name__, repr(a))
                  for a in jax.tree_util.tree_leaves(args))
 
 
 def compiled(jitted: Callable, *args) -> Callable:
-    """`jitted.lower(*args).compile()`, cached per (function, argument shapes and dtypes); only
-    the XLA compile runs concurrently with other threads' compiles."""
+    """`jitted.lower(*args).compile()`, cached per (function, array shapes and dtypes, other
+    arguments' values); only the XLA compile runs concurrently with other threads' compiles."""
     key = (id(jitted), _signature(args))
     with _LOCK:
         hit = _COMPILED.get(key)

@@ -37,3 +37,17 @@ def test_two_gradients_of_one_shared_jit_with_a_custom_jvp_compile_side_by_side(
         other = y if arg == 0 else x
         np.testing.assert_allclose(value, np.sum(np.sin(x * y)), rtol=1e-6)
         np.testing.assert_allclose(grad, np.cos(x * y) * other, rtol=1e-6)
+
+
+def test_a_static_scalar_is_part_of_the_cached_kernel():
+    """The evaluator's cost statistics take the failure level as a static argument, baked into
+    the executable. The cache once keyed on shapes alone, so a second task in the same process
+    (highway's J* 7.5, then highway_car's 2.2) was scored against the first task's level."""
+    from pipeline.compile import compiled
+    from radium_core.evaluation import cost_statistics
+
+    stats = jax.jit(cost_statistics, static_argnums=1)
+    costs = np.ones(8, np.float32)
+    below = compiled(stats, np.zeros(8, np.float32), 0.5)(costs)
+    above = compiled(stats, np.zeros(8, np.float32), 2.0)(costs)
+    assert float(below.failure_rate) == 1.0 and float(above.failure_rate) == 0.0
