@@ -109,7 +109,10 @@ def build_kernel(use_gradients: bool, use_mh: bool, grad_clip: float = jnp.inf) 
         proposal = position + step_size * grad + noise_scale * xi
 
         new_logdensity, new_grad = _evaluate(logdensity_fn, proposal, use_gradients)
-        is_nan = ~(jnp.isfinite(new_logdensity) & jnp.all(jnp.isfinite(new_grad), axis=-1))
+        # reference §1.5 step 4: a non-finite log-density rules the proposal out; non-finite
+        # gradient entries become 0 (rejecting those points too would give them zero weight)
+        is_nan = ~jnp.isfinite(new_logdensity)
+        new_grad = jnp.where(jnp.isfinite(new_grad), new_grad, 0.0)
         new_grad = clip_to_norm(new_grad, jnp.linalg.norm(xi, axis=-1) * grad_clip)
 
         if use_mh:

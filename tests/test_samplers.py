@@ -181,9 +181,13 @@ def nan_start():
     return jax.random.uniform(jax.random.PRNGKey(11), (NUM_CHAINS, 2), minval=-2.0, maxval=0.9)
 
 
-def assert_nan_safe(final, path, infos):
+def assert_nan_safe(final, path, infos, enters_nan_gradients=True):
+    """Never in the NaN-value region (x0 > 1); the NaN-gradient region (x1 >= 1) is target mass
+    like any other: entered by a noisy chain, those gradient entries zeroed (reference §1.5 step 4)."""
     path = np.asarray(path)
-    assert np.all(path[..., 0] <= 1.0) and np.all(path[..., 1] < 1.0)
+    assert np.all(path[..., 0] <= 1.0)
+    if enters_nan_gradients:
+        assert np.any(path[..., 1] >= 1.0)
     for leaf in final:
         assert not np.any(np.isnan(np.asarray(leaf)))
     is_nan = np.asarray(infos.is_nan)
@@ -196,10 +200,26 @@ def test_nan_region_is_never_entered(stochastic):
     x0 = nan_start()
     final, path, infos = run_chains(MALA, samplers.init(x0, nan_target), nan_target, 0.5,
                                     jax.random.PRNGKey(12), stochastic)
-    assert_nan_safe(final, path, infos)
-    if not stochastic:  # from x0 in [-1, 0.9] the first gradient step lands in x0 > 1: always rejected
-        stuck = np.asarray(x0[:, 0] > -1.0) | np.asarray(x0[:, 1] > -1.0)
+    assert_nan_safe(final, path, infos, enters_nan_gradients=stochastic)
+    if not stochastic:  # x0 <- 1.5 + x0 / 2 lands in x0 > 1 from x0 > -1: always rejected
+        stuck = np.asarray(x0[:, 0] > -1.0)
         np.testing.assert_array_equal(np.asarray(final.position)[stuck], np.asarray(x0)[stuck])
+
+
+def test_nan_gradients_do_not_bias_the_chain():
+    """N(0, I) whose gradient is NaN on half the plane (x0 >= 0): with those entries zeroed the
+    Langevin proposal stays MH-corrected, so MALA still puts half its samples there and the mean
+    at 0. Rejecting such proposals (as this kernel once did) left x0 >= 0 empty (mean -0.8)."""
+    def half_nan_gradient(x):
+        value = -0.5 * jnp.sum(x**2, axis=-1)
+        return value + 0.0 * jnp.sqrt(jnp.maximum(-x[:, 0], 0.0))  # x0 >= 0: finite, NaN gradient
+
+    x0 = jax.random.normal(jax.random.PRNGKey(21), (NUM_CHAINS, 2))
+    _, path, infos = run_chains(MALA, samplers.init(x0, half_nan_gradient), half_nan_gradient, 0.3,
+                                jax.random.PRNGKey(22))
+    x = np.asarray(path)[NUM_STEPS // 2:, :, 0]
+    assert not np.any(np.asarray(infos.is_nan))
+    assert abs((x >= 0).mean() - 0.5) < 0.05 and abs(x.mean()) < 0.1
 
 
 def test_ula_never_accepts_nan():
