@@ -43,7 +43,7 @@ class SamplerConfig:
 
     def validate(self, prefix: str) -> None:
         _positive(f"{prefix}.step_size", self.step_size)
-        _positive(f"{prefix}.grad_clip", self.grad_clip)
+        _positive(f"{prefix}.grad_clip", self.grad_clip, allow_inf=True)
         _positive(f"{prefix}.potential_scale", self.potential_scale)
 
 
@@ -165,8 +165,8 @@ class ExperimentConfig:
         if self.executor not in EXECUTOR_NAMES:
             raise ConfigError(f"executor must be one of {', '.join(EXECUTOR_NAMES)}; "
                               f"got {self.executor!r}")
-        if self.seed < 0:
-            raise ConfigError(f"seed must be >= 0, got {self.seed}")
+        if not 0 <= self.seed < 2**32:  # PRNGKey keeps 32 bits: seed 2**32 would be seed 0
+            raise ConfigError(f"seed must be in [0, 2**32 - 1], got {self.seed}")
         for name in ("rounds", "steps_per_round", "chains"):
             _positive(name, getattr(self, name))
         if self.quench_rounds < 0:
@@ -199,9 +199,12 @@ class ExperimentConfig:
         return out
 
 
-def _positive(name: str, value) -> None:
-    if not (isinstance(value, (int, float)) and value > 0):
-        raise ConfigError(f"{name} must be > 0, got {value!r}")
+def _positive(name: str, value, allow_inf: bool = False) -> None:
+    """value > 0 and finite (`allow_inf`: inf too, where it means "no limit")."""
+    if not (isinstance(value, (int, float)) and value > 0
+            and (allow_inf or math.isfinite(value))):
+        limit = " (or inf: no limit)" if allow_inf else ", finite"
+        raise ConfigError(f"{name} must be > 0{limit}; got {value!r}")
 
 
 def _type_name(tp) -> str:
@@ -327,6 +330,11 @@ def load_config(task: str, overrides: list[str] | tuple[str, ...] = (),
         raise ConfigError(f"{file}: task is {data['task']!r} but the file is for {task!r}")
     for text in overrides:
         key, value = parse_override(text)
+        if key == "task" and value != data["task"] and config_path(str(value)).exists():
+            # a task without a conf file of its own (a test task) may borrow this file's settings
+            raise ConfigError(f"{text!r}: task {value!r} has its own settings in "
+                              f"{config_path(str(value)).name}, and this run would take {file.name}'s; "
+                              f"run it by its name (make experiment TASK={value})")
         _set_dotted(data, key, value)
     return _build(ExperimentConfig, data).validate()
 

@@ -82,8 +82,8 @@ def load_study_plan(profile: str = "paper", tasks: Sequence[str] | None = None,
         if t not in known:
             raise ConfigError(f"profiles.{profile}: {t!r} is not a task; known: {', '.join(known)}")
         overrides[t] = tuple(_string_list(f"profiles.{profile}.{t}", items))
-    for t in tasks:  # validates every override against the task's typed config
-        cell_configs(t, methods[:1], seeds[:1], overrides.get(t, ()))
+    for t in tasks:  # every cell's config (a method may reject a task's overrides: quench_rounds)
+        cell_configs(t, methods, seeds, overrides.get(t, ()))
     return StudyPlan(profile, tuple(tasks), tuple(methods), tuple(int(s) for s in seeds), overrides)
 
 

@@ -1,6 +1,7 @@
 """Config loading: the paper's hyperparameters, overrides, and clear errors for bad input."""
 
 import math
+import re
 
 import pytest
 
@@ -40,9 +41,14 @@ def test_overrides_and_types():
     (["tracking.enabled=maybe"], "tracking.enabled must be true or false"),
     (["rounds"], "must look like key=value"),
     (["l2c.baseline_update_rate=2"], "l2c.baseline_update_rate"),
+    (["repair.step_size=inf"], "repair.step_size must be > 0, finite"),
+    (["tempering_alpha=.inf"], "tempering_alpha must be > 0, finite"),
+    (["l2c.perturbation_stddev=inf"], "l2c.perturbation_stddev must be > 0, finite"),
+    (["seed=4294967296"], "seed must be in [0, 2**32 - 1]"),
+    (["task=power57"], "task 'power57' has its own settings in power57.yaml"),
 ])
 def test_bad_values_name_the_field(override, fragment):
-    with pytest.raises(ConfigError, match=fragment.replace("(", r"\(").replace(")", r"\)")):
+    with pytest.raises(ConfigError, match=re.escape(fragment)):
         load_config("power14", override)
 
 

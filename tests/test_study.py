@@ -32,6 +32,14 @@ def test_study_plan_profiles_and_validation(tmp_path):
                    "  p: {power14: [rounds=two]}\n")
     with pytest.raises(ConfigError, match="rounds"):
         load_study_plan("p", path=bad)
+    # a later method or seed that the overrides do not suit fails at load too, not hours in
+    bad.write_text("tasks: [power14]\nmethods: [gd_r, r1]\nseeds: [0]\nprofiles:\n"
+                   "  p: {power14: [rounds=5]}\n")
+    with pytest.raises(ConfigError, match="quench_rounds must be between 0 and rounds=5 for method r1"):
+        load_study_plan("p", path=bad)
+    bad.write_text("tasks: [power14]\nmethods: [r1]\nseeds: [0, -1]\nprofiles: {p: {}}\n")
+    with pytest.raises(ConfigError, match="seed must be in"):
+        load_study_plan("p", path=bad)
     bad.write_text("tasks: [power14]\nmethods: [r1]\nseeds: [0]\nprofile: {}\nprofiles: {p: {}}\n")
     with pytest.raises(ConfigError, match="unknown key.*profile"):
         load_study_plan("p", path=bad)
