@@ -91,7 +91,9 @@ def make_population_update(problem: Any, method: Method, settings: RoundSettings
         def one_step(carry, keys_now):
             state, accept_sum, nan_count = carry
             state, info = kernel(keys_now, state, logdensity_fn, settings.step_size, stochastic)
-            carry = (state, accept_sum + info.acceptance_rate, nan_count + info.is_nan.astype(jnp.int32))
+            # the accept rate counts accepted moves (reference: num_accepts / num_steps), not mean alpha
+            carry = (state, accept_sum + info.is_accepted.astype(accept_sum.dtype),
+                     nan_count + info.is_nan.astype(jnp.int32))
             return carry, info.grad_norm
 
         num_chains = positions.shape[0]

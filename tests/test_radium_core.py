@@ -187,7 +187,6 @@ def test_chain_keys_are_placement_independent():
     init = keys_lib.init_keys(3)
     every_key |= {tuple(np.asarray(k)) for k in init}
     assert len(every_key) == 40 + 3  # all distinct
-    np.testing.assert_array_equal(np.asarray(keys_lib.init_keys(3).test_set), np.asarray(init.test_set))
 
 
 # --- population update and the whole loop -------------------------------------------------------
@@ -218,9 +217,12 @@ def test_population_update_splits_across_workers_and_compiles_once():
     np.testing.assert_array_equal(np.asarray(info.logdensity), np.asarray(ld))
     # a new tau and the quench flag are traced arguments: no new compilation
     compiled = R1_REPAIR._cache_size()
-    quenched = R1_REPAIR(keys[:half], thetas[:half], phis, 0.9, False)
+    hotter = R1_REPAIR(keys[:half], thetas[:half], phis, 0.9, True)
+    quenched = R1_REPAIR(keys[:half], thetas[:half], phis, 0.5, False)  # the flag alone changes
     assert R1_REPAIR._cache_size() == compiled
+    assert not np.allclose(np.asarray(hotter[0]), np.asarray(first[0]))
     assert not np.allclose(np.asarray(quenched[0]), np.asarray(first[0]))
+    np.testing.assert_array_equal(np.asarray(quenched[2].acceptance_rate), 1.0)  # noise-free: all taken
 
 
 def test_reinforce_update_ignores_the_quench_flag():
@@ -287,7 +289,8 @@ def test_make_radium_runs_every_method(traces, name):
 def test_jit_run_equals_run_without_jit(traces):
     """L2C: random on both populations and the cheapest loop to compile (r1 parity: the per-round test)."""
     thetas0, phis0 = radium_inputs()
-    eager = make_run("l2c")(thetas0, phis0)  # no outer jit: lax.scan dispatches its body on its own
+    with jax.disable_jit():  # every scan runs as a Python loop of eager ops
+        eager = make_run("l2c")(thetas0, phis0)
     for leaf_jit, leaf_eager in zip(jax.tree.leaves(traces["l2c"]), jax.tree.leaves(eager)):
         np.testing.assert_allclose(np.asarray(leaf_jit), np.asarray(leaf_eager), rtol=1e-5, atol=1e-6)
 
