@@ -338,7 +338,8 @@ def _main(argv: list[str] | None) -> int:
         print(f"interrupted: {err}", file=sys.stderr)
         return 130
     except KeyboardInterrupt:
-        print("interrupted before the first round was checkpointed", file=sys.stderr)
+        print("interrupted before the first checkpoint: nothing to resume; start the run again",
+              file=sys.stderr)
         return 130
     return _export_finished_run(result.run_dir, result.summary) if config.output.export_bundle else 0
 

@@ -67,7 +67,7 @@ def run_dir_for(config: ExperimentConfig, run_id: str) -> Path:
 
 # Fields a resumed run may change: where and how it runs, never what it computes.
 RESUME_OVERRIDABLE = ("executor", "ray.", "output.progress", "output.export_bundle", "output.views",
-                      "tracking.uri")
+                      "tracking.uri", "tracking.enabled")
 
 
 def resume_experiment(run_id: str, overrides: tuple[str, ...] | list[str] = (), task: str | None = None,
@@ -171,7 +171,10 @@ def run_experiment(config: ExperimentConfig, run_id: str | None = None, console=
                              ray_config=config.ray)
     status = "FAILED"
 
+    checkpointed = [checkpoint is not None]  # until then a Ctrl-C leaves nothing to resume
+
     def save(round_index: int) -> None:
+        checkpointed[0] = True
         state.round_index = round_index
         state.elapsed_seconds = previous_seconds + time.perf_counter() - wall_start
         state.extra["actor_restarts"] = int(getattr(executor, "restarts", 0))
@@ -310,7 +313,13 @@ def run_experiment(config: ExperimentConfig, run_id: str | None = None, console=
         # were all done before the interruption evaluates them here
         failure_costs = (last_failure_costs if last_failure_costs is not None
                          else evaluator.failure_costs(final_theta, state.phis))
-        wall = previous_seconds + time.perf_counter() - wall_start
+        wall = previous_seconds + time.perf_counter() - wall_start  # the run, not its views
+        from pipeline.views import has_camera, write_run_views
+
+        if config.output.views and has_camera(task):  # what the policy sees, before and after
+            # repair; before summary.json, which marks a complete run folder
+            theta0 = np.asarray(task.init_theta(keys.init_theta, config.chains))[0]  # chain 0
+            write_run_views(run_dir, task, theta0, final_theta, state.phis, failure_costs)
         summary = write_run_outputs(
             run_dir=run_dir, run_id=run_id, config=config, task=task, method=method,
             initial=state.initial, repaired=state.repaired, final_theta=final_theta,
@@ -322,17 +331,14 @@ def run_experiment(config: ExperimentConfig, run_id: str | None = None, console=
                              **_prefixed("final/repaired", state.repaired),
                              "final/wall_time_seconds": wall,
                              "final/predicted_failures": float((failure_costs > task.failure_level).sum())})
-        from pipeline.views import has_camera, write_run_views
-
-        if config.output.views and has_camera(task):  # what the policy sees, before and after repair
-            theta0 = np.asarray(task.init_theta(keys.init_theta, config.chains))[0]  # chain 0
-            write_run_views(run_dir, task, theta0, final_theta, state.phis, failure_costs)
         tracker.log_artifacts(run_dir)
         status = "FINISHED"
         print_summary(console, summary)
         return RunResult(run_id, run_dir, summary, final_theta, state.phis)
     except KeyboardInterrupt:
         status = "KILLED"
+        if not checkpointed[0]:  # start-up or the initial evaluation: no RESUME= hint
+            raise
         raise Interrupted(run_id, config.task, state.round_index) from None
     finally:
         executor.close()

@@ -99,8 +99,11 @@ class MlflowTracker:
             try:
                 run = self._client.get_run(resume_run_id)
             except mlflow.exceptions.MlflowException as err:
-                raise RuntimeError(f"resume: MLflow run {resume_run_id} not found in {self.uri} "
-                                   f"({err}); pass tracking.enabled=false to resume without it") from None
+                from pipeline.config import ConfigError
+
+                raise ConfigError(f"resume: MLflow run {resume_run_id} not found in {self.uri} "
+                                  f"({err}); pass tracking.enabled=false to resume without it, or "
+                                  f"tracking.uri=<the store it was logged to>") from None
             self.experiment_id, self.run_id = run.info.experiment_id, resume_run_id
             self._client.update_run(resume_run_id, status="RUNNING")
             return

@@ -230,6 +230,19 @@ def test_resume_refuses_what_would_change_the_result(project, reference):
     assert (run_dir / CHECKPOINT_FILE).exists()
 
 
+def test_a_run_whose_mlflow_run_is_gone_resumes_without_tracking(project):
+    """The error names the way out, tracking.enabled=false, and resume accepts it (it changes
+    where the run logs, not what it computes)."""
+    logged = run_experiment(load_config("power14", FAULT + ["executor=local",
+                                                            f"tracking.uri=sqlite:///{project / 'a.db'}"]))
+    (logged.run_dir / "summary.json").unlink()  # as if stopped after its last checkpoint
+    elsewhere = f"tracking.uri=sqlite:///{project / 'empty.db'}"
+    with pytest.raises(ConfigError, match="pass tracking.enabled=false to resume without it"):
+        resume_experiment(logged.run_id, [elsewhere], task="power14")
+    resumed = resume_experiment(logged.run_id, [elsewhere, "tracking.enabled=false"], task="power14")
+    np.testing.assert_array_equal(resumed.final_theta, logged.final_theta)
+
+
 def test_a_resumed_sweep_cell_records_its_whole_run(project):
     """A sweep cell logs through a RecordingTracker that the sweep's driver replays into a new
     nested MLflow run. When the cell resumes (a retried worker, a resumed sweep), that recorder
