@@ -217,16 +217,20 @@ def _study(args) -> int:
 def _sweep(args, overrides) -> int:
     from pipeline.sweep import parse_list, run_sweep
 
+    runs_dir = None
     try:
         if args.resume:
+            located = [o for o in overrides if o.startswith("output.runs_dir=")]  # where it is
+            rest = [o for o in overrides if o not in located]
             given = [name for name, value in (("--methods", args.methods), ("--seeds", args.seeds),
-                                              ("key=value overrides", overrides)) if value]
+                                              ("key=value overrides", rest)) if value]
             if given:
                 raise ConfigError(f"--resume continues a sweep with its own grid and overrides: "
-                                  f"no {', '.join(given)}")
+                                  f"no {', '.join(given)} (only output.runs_dir=, to say where it is)")
             from pipeline.sweep import load_sweep_record
 
-            record = load_sweep_record(args.task, args.resume)
+            runs_dir = located[-1].split("=", 1)[1] if located else None
+            record = load_sweep_record(args.task, args.resume, runs_dir)
             methods, seeds, overrides = record["methods"], record["seeds"], record["overrides"]
         else:
             methods = parse_list("--methods", args.methods or ",".join(
@@ -239,7 +243,8 @@ def _sweep(args, overrides) -> int:
         print(f"error: {err}", file=sys.stderr)
         return 2
     try:
-        run_sweep(args.task, methods, seeds, overrides, address=args.address, resume=args.resume)
+        run_sweep(args.task, methods, seeds, overrides, address=args.address, resume=args.resume,
+                  resume_runs_dir=runs_dir)
     except KeyboardInterrupt:
         print("sweep interrupted; finished cells keep their run folders", file=sys.stderr)
         return 130

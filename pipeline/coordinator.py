@@ -67,7 +67,7 @@ def run_dir_for(config: ExperimentConfig, run_id: str) -> Path:
 
 # Fields a resumed run may change: where and how it runs, never what it computes.
 RESUME_OVERRIDABLE = ("executor", "ray.", "output.progress", "output.export_bundle", "output.views",
-                      "tracking.uri", "tracking.enabled")
+                      "output.runs_dir", "tracking.uri", "tracking.enabled")
 
 
 def resume_experiment(run_id: str, overrides: tuple[str, ...] | list[str] = (), task: str | None = None,
@@ -82,7 +82,9 @@ def resume_experiment(run_id: str, overrides: tuple[str, ...] | list[str] = (), 
 
     from pipeline.config import OutputConfig
 
-    runs_dir = Path(OutputConfig().runs_dir)  # the run's own config is only known once found
+    # the run's own config is only known once found: output.runs_dir=... says where to look
+    given = dict(parse_override(text) for text in overrides)
+    runs_dir = Path(str(given.get("output.runs_dir", OutputConfig().runs_dir)))
     root = runs_dir if runs_dir.is_absolute() else project_dir() / runs_dir
     run_dir = find_run_dir(root, run_id, task)
     if (run_dir / "summary.json").exists():

@@ -82,8 +82,8 @@ def _run_cell(config_dict: dict, run_id: str, record_file: str | None = None) ->
 
     quiet = Console(stderr=True, quiet=True)
     if (run_dir / CHECKPOINT_FILE).exists() and not (run_dir / "summary.json").exists():
-        result = resume_experiment(run_id, task=config.task, console=quiet,  # a retried cell
-                                   tracker=recorder)
+        result = resume_experiment(run_id, [f"output.runs_dir={config.output.runs_dir}"],  # a retried cell
+                                   task=config.task, console=quiet, tracker=recorder)
     else:
         result = run_experiment(config, run_id=run_id, console=quiet, tracker=recorder)
     if record_file:  # for a driver that may be gone by now
@@ -138,11 +138,12 @@ def _finished_cell(config: ExperimentConfig, run_id: str, parent_run_id: str | N
     return summary
 
 
-def load_sweep_record(task: str, sweep_id: str) -> dict[str, Any]:
-    """sweep.json of runs/<task>/<sweep_id>/ (what `--resume` continues), checked."""
+def load_sweep_record(task: str, sweep_id: str, runs_dir: str | None = None) -> dict[str, Any]:
+    """sweep.json of <runs_dir, default runs>/<task>/<sweep_id>/ (what `--resume` continues), checked."""
     from pipeline.coordinator import run_dir_for
 
-    path = run_dir_for(load_config(task), sweep_id) / "sweep.json"
+    where = [f"output.runs_dir={runs_dir}"] if runs_dir else []
+    path = run_dir_for(load_config(task, where), sweep_id) / "sweep.json"
     if not path.exists():
         raise ConfigError(f"--resume: no sweep {sweep_id!r} of task {task}: {path} does not exist")
     record = json.loads(path.read_text())
@@ -165,13 +166,14 @@ def cell_row(config: ExperimentConfig, run_id: str, summary: dict[str, Any]) -> 
 def run_sweep(task: str, methods: Sequence[str], seeds: Sequence[int],
               overrides: Sequence[str] = (), address: str | None = None, console=None,
               tags: dict[str, str] | None = None, resume: str | None = None,
-              sweep_id: str | None = None) -> SweepResult:
+              sweep_id: str | None = None, resume_runs_dir: str | None = None) -> SweepResult:
     """Run the grid; `tags` go on the parent MLflow run (a study names itself there); sweep_id:
     the new sweep's id (default: a fresh one; a study names it first, to resume it later).
 
     resume: the id of an interrupted sweep of `task`. Its own grid and overrides run (the
     arguments here are ignored): finished cells are kept, unfinished ones continue from their
-    checkpoints, into the same parent MLflow run and the same table."""
+    checkpoints, into the same parent MLflow run and the same table (resume_runs_dir: where it
+    is, if not under the default runs/)."""
     import ray
     from rich.console import Console
 
@@ -181,7 +183,7 @@ def run_sweep(task: str, methods: Sequence[str], seeds: Sequence[int],
     from pipeline.tracking import make_tracker
 
     console = console or Console(stderr=True)
-    record = load_sweep_record(task, resume) if resume else {}
+    record = load_sweep_record(task, resume, resume_runs_dir) if resume else {}
     if resume:
         methods, seeds, overrides = record["methods"], record["seeds"], record["overrides"]
     configs = cell_configs(task, methods, seeds, overrides)

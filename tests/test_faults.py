@@ -243,6 +243,20 @@ def test_a_run_whose_mlflow_run_is_gone_resumes_without_tracking(project):
     np.testing.assert_array_equal(resumed.final_theta, logged.final_theta)
 
 
+def test_a_run_in_its_own_runs_dir_resumes_from_there(project):
+    """output.runs_dir=... says where to look (a retried sweep cell passes its own)."""
+    elsewhere = project / "elsewhere"
+    done = run_experiment(load_config("power14", FAULT + ["executor=local", "tracking.enabled=false",
+                                                          f"output.runs_dir={elsewhere}"]))
+    assert done.run_dir.parent.parent == elsewhere
+    (done.run_dir / "summary.json").unlink()  # as if stopped after its last checkpoint
+    with pytest.raises(CheckpointError, match="no run"):
+        resume_experiment(done.run_id, task="power14")
+    resumed = resume_experiment(done.run_id, [f"output.runs_dir={elsewhere}"], task="power14")
+    assert resumed.run_dir == done.run_dir and (done.run_dir / "summary.json").exists()
+    np.testing.assert_array_equal(resumed.final_theta, done.final_theta)
+
+
 def test_a_resumed_sweep_cell_records_its_whole_run(project):
     """A sweep cell logs through a RecordingTracker that the sweep's driver replays into a new
     nested MLflow run. When the cell resumes (a retried worker, a resumed sweep), that recorder
