@@ -87,6 +87,9 @@ def test_sweep_resume_arguments_are_checked(isolated_project, capsys):
     assert "no sweep 'sweep-nope' of task power14" in capsys.readouterr().err
     assert main(["sweep", "power14", "--resume", "sweep-nope", "--seeds", "1", "rounds=2"]) == 2
     assert "no --seeds, key=value overrides" in capsys.readouterr().err
+    elsewhere = isolated_project / "elsewhere"  # output.runs_dir= says where the sweep is
+    assert main(["sweep", "power14", "--resume", "sweep-nope", f"output.runs_dir={elsewhere}"]) == 2
+    assert f"{elsewhere}/power14/sweep-nope/sweep.json does not exist" in capsys.readouterr().err
 
 
 SMOKE = ("rounds=3", "steps_per_round=3", "quench_rounds=1", "chains=4",
