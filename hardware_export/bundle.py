@@ -10,8 +10,9 @@ target for highway_car plugs in the same way).
 
 The bundle is built in a hidden temporary folder next to its destination, checked with
 `load_bundle`, and renamed into place: a reader never sees half a bundle. `load_bundle` checks
-the schema version, every checksum and every column and array shape, and raises BundleError
-naming the file; nothing is loaded with pickle.
+the schema version, that the manifest lists every file of its target (Target.files) and that its
+config_hash matches its config, every checksum and every column and array shape, and raises
+BundleError naming the file; nothing is loaded with pickle.
 """
 
 from __future__ import annotations
@@ -71,6 +72,7 @@ class Target(Protocol):
     """A hardware target: extra files and a README section for the tasks it serves."""
 
     name: str
+    files: tuple[str, ...]                 # what write_files adds: load_bundle requires them all
     units: Mapping[str, tuple[str, str]]   # simulate output name -> (unit, one-line meaning)
     # Optional attribute `failure_outputs: tuple[str, ...]`: the simulate outputs that go into
     # failures.parquet (default: all; a vision task would leave out its rendered images).
@@ -190,7 +192,9 @@ failure scenarios of the run (column `is_failure` marks those above J* against t
 ## Checking and reading the bundle
 
 In this project: `hardware_export.load_bundle("path/to/bundle")` checks the schema version,
-every checksum and every column shape, and raises BundleError naming a bad file. Without it:
+that the manifest lists every file of this bundle's target and holds the config its hash names,
+every checksum and every column's type, shape and nulls, and raises BundleError naming a bad
+file and field. Without it:
 `sha256sum` against manifest.json, and `pyarrow.parquet.read_table("failures.parquet")`; the
 array columns are flat fixed-size lists, reshaped with the `shape` in the schema metadata
 `radium.arrays` (row-major; units there too).
@@ -203,8 +207,7 @@ def write_bundle(run_dir: str | Path, out_dir: str | Path = "bundles", *,
 
     An existing bundle of the same run is replaced (by rename, never half-written)."""
     from envs import make_task
-    from pipeline.checkpoint import config_hash
-    from pipeline.outputs import git_revision, versions
+    from hardware_export.provenance import config_hash, git_revision, versions
 
     run_dir = Path(run_dir)
     summary_path = run_dir / "summary.json"
@@ -236,7 +239,12 @@ def write_bundle(run_dir: str | Path, out_dir: str | Path = "bundles", *,
                             "against the repaired policy, log-density, and the simulated outcome of "
                             "the repaired and nominal policies")]
         if target is not None:
-            files += target.write_files(ctx, tmp)
+            written = target.write_files(ctx, tmp)
+            if sorted(f.path for f in written) != sorted(target.files):
+                raise BundleError(f"target {target.name!r} wrote {[f.path for f in written]}, but "
+                                  f"its `files` declares {list(target.files)}, which load_bundle "
+                                  "requires: make them agree")
+            files += written
         files.append(BundleFile("README.md", "what this bundle is and how to use it at the lab"))
         manifest = {
             "bundle_schema_version": BUNDLE_SCHEMA_VERSION,
@@ -286,16 +294,61 @@ def _replace_dir(tmp: Path, final: Path) -> None:
         shutil.rmtree(old)
 
 
+def _expected_files(root: Path, manifest: dict[str, Any]) -> tuple[str, ...]:
+    """The files a bundle of this manifest's task and target must list: REQUIRED_FILES and the
+    target's files; manifest 'target' must be the task's target (None without one)."""
+    manifest_path = root / MANIFEST
+    task, target = manifest.get("task"), manifest.get("target")
+    if not isinstance(task, str) or not task:
+        raise BundleError(f"{manifest_path}: 'task' is {task!r}, expected a task name")
+    known = sorted({target_for(t).name for t in TARGETS})
+    if target is not None and target not in known:
+        raise BundleError(f"{manifest_path}: 'target' {target!r} is unknown; allowed: "
+                          f"{known} or null (a task without a hardware target)")
+    own = target_for(task)
+    if target != getattr(own, "name", None):
+        raise BundleError(f"{manifest_path}: 'target' is {target!r}, but a {task} bundle's target "
+                          f"is {getattr(own, 'name', None)!r}")
+    return REQUIRED_FILES + (tuple(own.files) if own is not None else ())
+
+
+def _check_config(root: Path, manifest: dict[str, Any]) -> None:
+    """manifest 'config_hash' is config_hash('config'), and 'seed' / 'method' agree with it."""
+    from hardware_export.provenance import config_hash
+
+    manifest_path = root / MANIFEST
+    config = manifest.get("config")
+    if not isinstance(config, dict):
+        raise BundleError(f"{manifest_path}: 'config' must be the run's config object, got "
+                          f"{type(config).__name__}")
+    actual, stored = config_hash(config), manifest.get("config_hash")
+    if stored != actual:
+        raise BundleError(f"{manifest_path}: 'config_hash' {stored!r} does not match 'config' "
+                          f"(its hash is {actual!r}): config or config_hash was edited")
+    for key in ("seed", "method"):
+        if key in config and manifest.get(key) != config[key]:
+            raise BundleError(f"{manifest_path}: '{key}' is {manifest.get(key)!r}, but "
+                              f"config.{key} is {config[key]!r}")
+
+
 def _checked_files(root: Path, manifest: dict[str, Any]) -> dict[str, Path]:
+    manifest_path = root / MANIFEST
     entries = manifest.get("files")
     if not isinstance(entries, list):
-        raise BundleError(f"{root / MANIFEST}: 'files' must be a list of file entries")
+        raise BundleError(f"{manifest_path}: 'files' must be a list of file entries")
+    expected = _expected_files(root, manifest)
     out = {}
-    for entry in entries:
+    for i, entry in enumerate(entries):
+        if not isinstance(entry, dict):
+            raise BundleError(f"{manifest_path}: files[{i}] is {type(entry).__name__} "
+                              f"{entry!r:.60}, expected an object with path, sha256, bytes and "
+                              "meaning")
         name = entry.get("path", "")
-        rel = PurePosixPath(name)
-        if not name or rel.is_absolute() or ".." in rel.parts:
-            raise BundleError(f"{root / MANIFEST}: bad file path {name!r}")
+        rel = PurePosixPath(name) if isinstance(name, str) else None
+        if not name or rel is None or rel.is_absolute() or ".." in rel.parts:
+            raise BundleError(f"{manifest_path}: files[{i}]: bad file path {name!r}")
+        if name in out:
+            raise BundleError(f"{manifest_path}: files[{i}]: {name} is listed twice")
         path = root / rel
         if not path.is_file():
             raise BundleError(f"{path}: missing (listed in {MANIFEST})")
@@ -306,9 +359,12 @@ def _checked_files(root: Path, manifest: dict[str, Any]) -> dict[str, Path]:
         if sha256(path) != entry.get("sha256"):
             raise BundleError(f"{path}: SHA-256 does not match {MANIFEST} (the file was changed)")
         out[name] = path
-    for name in REQUIRED_FILES:
+    kind = f"a {manifest.get('target')} bundle" if manifest.get("target") else "a bundle"
+    for name in expected:
         if name not in out:
-            raise BundleError(f"{root / name}: not listed in {MANIFEST}; a bundle must have it")
+            state = "present but" if (root / name).exists() else "missing and"
+            raise BundleError(f"{root / name}: {state} not listed in {MANIFEST} 'files'; {kind} "
+                              f"must list all of {list(expected)}")
     return out
 
 
@@ -335,10 +391,11 @@ def _check_onnx(path: Path) -> None:
 def load_bundle(path: str | Path) -> Bundle:
     """Read a bundle folder and check it; BundleError names the first bad file.
 
-    Every file the manifest lists must be there with its size and SHA-256; Parquet files are
-    checked against their schema metadata and .npy files (loaded without pickle) against the
-    shape and dtype in the manifest. Files the manifest does not list (poses brought back from
-    a run, say) are ignored."""
+    The manifest must list every file of a bundle of its task's target (REQUIRED_FILES and the
+    target's files), and its config_hash must match its config. Every file the manifest lists must
+    be there with its size and SHA-256; Parquet files are checked against their schema metadata
+    and .npy files (loaded without pickle) against the shape and dtype in the manifest. Other
+    files the manifest does not list (poses brought back from a run, say) are ignored."""
     root = Path(path)
     manifest_path = root / MANIFEST
     if not manifest_path.is_file():
@@ -351,6 +408,7 @@ def load_bundle(path: str | Path) -> Bundle:
     if version != BUNDLE_SCHEMA_VERSION:
         raise BundleError(f"{manifest_path}: bundle_schema_version {version!r} is unknown; this "
                           f"reader understands {BUNDLE_SCHEMA_VERSION!r}")
+    _check_config(root, manifest)
     files = _checked_files(root, manifest)
     theta, policy_meta = read_policy(files["policy.parquet"])
     failures, failures_meta = read_failure_set(files["failures.parquet"])

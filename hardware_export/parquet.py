@@ -138,32 +138,98 @@ def _read_arrays(path: Path, table: pa.Table, meta: dict[str, str]) -> dict[str,
         described = json.loads(meta.get("radium.arrays", "[]"))
     except json.JSONDecodeError as err:
         raise BundleError(f"{path}: radium.arrays metadata is not JSON ({err})") from None
+    if not isinstance(described, list):
+        raise BundleError(f"{path}: radium.arrays metadata must be a JSON list of "
+                          f"{{name, shape, ...}} objects, got {type(described).__name__}")
     out = {}
-    for info in described:
-        name, shape = info["name"], tuple(int(d) for d in info["shape"])
+    for i, info in enumerate(described):
+        name = info.get("name") if isinstance(info, dict) else None
+        shape = info.get("shape") if isinstance(info, dict) else None
+        if not isinstance(name, str) or not name:
+            raise BundleError(f"{path}: radium.arrays entry {i} needs 'name' (a column name), "
+                              f"got {_short(info)}")
+        if not _is_shape(shape):
+            raise BundleError(f"{path}: radium.arrays entry {i} ({name}) needs 'shape' (a list of "
+                              f"non-negative integers), got {_short(shape)}")
+        shape = tuple(shape)
         size = int(np.prod(shape, dtype=np.int64))
         if name not in table.column_names:
             raise BundleError(f"{path}: missing column {name} (listed in radium.arrays)")
         column = _fixed_list_column(path, table, name, size, f" for shape {list(shape)}")
         field_meta = table.schema.field(name).metadata or {}
-        if json.loads(field_meta.get(b"radium.shape", b"null")) != list(shape):
+        raw = field_meta.get(b"radium.shape", b"null")
+        try:
+            field_shape = json.loads(raw)
+        except (json.JSONDecodeError, UnicodeDecodeError):
+            field_shape = None
+        if field_shape != list(shape):
             raise BundleError(f"{path}: column {name}: field shape "
-                              f"{field_meta.get(b'radium.shape', b'missing').decode()} disagrees "
-                              f"with radium.arrays shape {list(shape)}")
+                              f"{field_meta.get(b'radium.shape', b'missing').decode(errors='replace')} "
+                              f"disagrees with radium.arrays shape {list(shape)}")
         flat = np.asarray(column.combine_chunks().flatten(), np.float32)
         out[name] = flat.reshape((table.num_rows, *shape))
     return out
 
 
+def _short(value: Any, limit: int = 80) -> str:
+    text = repr(value)
+    return text if len(text) <= limit else text[:limit - 3] + "..."
+
+
+def _is_int(value: Any) -> bool:
+    return isinstance(value, int) and not isinstance(value, bool)
+
+
+def _is_shape(value: Any) -> bool:
+    return isinstance(value, list) and all(_is_int(d) and d >= 0 for d in value)
+
+
 def _fixed_list_column(path, table: pa.Table, name: str, size: int, why: str = "") -> pa.ChunkedArray:
-    """table[name], checked: no nulls, fixed_size_list of `size` values (else BundleError)."""
+    """table[name], checked: present, no nulls, fixed_size_list of `size` floats (else BundleError)."""
+    if name not in table.column_names:
+        raise BundleError(f"{path}: missing column {name}{why}")
     column = table.column(name)
     if column.null_count:
         raise BundleError(f"{path}: column {name} has nulls")
-    if not pa.types.is_fixed_size_list(column.type) or column.type.list_size != size:
+    if (not pa.types.is_fixed_size_list(column.type) or column.type.list_size != size
+            or not pa.types.is_floating(column.type.value_type)):
         raise BundleError(f"{path}: column {name} must be fixed_size_list<float>[{size}]{why}, "
                           f"got {column.type}")
+    if column.combine_chunks().flatten().null_count:
+        raise BundleError(f"{path}: column {name} has null values inside its lists")
     return column
+
+
+# the vector column of each file kind (as the writers name it)
+_VECTORS = {"policy": "theta", "failure_set": "phi"}
+# the scalar columns of a failure set and the Arrow types write_failure_set gives them
+_FAILURE_COLUMNS = {"chain": pa.int32(), "cost": pa.float32(), "logdensity": pa.float32(),
+                    "is_failure": pa.bool_()}
+
+
+def _blocks(path: Path, meta: dict[str, str], vector: str, dim: int) -> list[dict[str, Any]]:
+    """radium.blocks, checked: a JSON list of {name, start, size} inside [0, dim)."""
+    raw = meta.get("radium.blocks")
+    if raw is None:
+        raise BundleError(f"{path}: schema metadata radium.blocks is missing; expected a JSON list "
+                          f"of {{name, start, size}} blocks of {vector}")
+    try:
+        blocks = json.loads(raw)
+    except json.JSONDecodeError as err:
+        raise BundleError(f"{path}: schema metadata radium.blocks is not JSON ({err}); expected a "
+                          f"list of {{name, start, size}} blocks of {vector}") from None
+    if not isinstance(blocks, list):
+        raise BundleError(f"{path}: schema metadata radium.blocks must be a JSON list of "
+                          f"{{name, start, size}} blocks, got {_short(blocks)}")
+    for i, b in enumerate(blocks):
+        ok = (isinstance(b, dict) and isinstance(b.get("name"), str) and b["name"]
+              and _is_int(b.get("start")) and _is_int(b.get("size"))
+              and b["start"] >= 0 and b["size"] >= 0 and b["start"] + b["size"] <= dim)
+        if not ok:
+            raise BundleError(f"{path}: radium.blocks entry {i} must be {{name: str, start: int, "
+                              f"size: int}} with 0 <= start, start + size <= radium.dim ({dim}), "
+                              f"got {_short(b)}")
+    return blocks
 
 
 def _read(path: str | Path, kind: str) -> tuple[pa.Table, dict[str, str], np.ndarray]:
@@ -180,11 +246,24 @@ def _read(path: str | Path, kind: str) -> tuple[pa.Table, dict[str, str], np.nda
     if meta.get("radium.schema_version") != SCHEMA_VERSION:
         raise BundleError(f"{path}: radium.schema_version is {meta.get('radium.schema_version')!r}; "
                           f"this reader understands {SCHEMA_VERSION!r}")
-    vector, dim = meta["radium.vector"], int(meta["radium.dim"])
+    vector = meta.get("radium.vector")
+    if vector != _VECTORS[kind]:
+        raise BundleError(f"{path}: schema metadata radium.vector is {vector!r}, expected "
+                          f"{_VECTORS[kind]!r} for a {kind} file")
+    raw_dim = meta.get("radium.dim")
+    try:
+        dim = int(raw_dim)
+    except (TypeError, ValueError):
+        dim = 0
+    if dim < 1:
+        raise BundleError(f"{path}: schema metadata radium.dim is {raw_dim!r}, expected a positive "
+                          f"integer (the length of {vector})")
+    blocks = _blocks(path, meta, vector, dim)
     column = _fixed_list_column(path, table, vector, dim)
     values = np.asarray(column.combine_chunks().flatten(), np.float32).reshape(-1, dim)
-    for block in json.loads(meta["radium.blocks"]):
-        sub = table.column(f"{vector}.{block['name']}")
+    for block in blocks:
+        sub = _fixed_list_column(path, table, f"{vector}.{block['name']}", block["size"],
+                                 f" (block {block['name']} of radium.blocks)")
         sub_values = np.asarray(sub.combine_chunks().flatten(), np.float32).reshape(-1, block["size"])
         if not np.array_equal(sub_values, values[:, block["start"]:block["start"] + block["size"]]):
             raise BundleError(f"{path}: block column {vector}.{block['name']} disagrees with {vector}")
@@ -204,9 +283,37 @@ def read_failure_set(path: str | Path) -> tuple[dict[str, Any], dict[str, str]]:
     'arrays': {name: (n, *shape)}}, metadata); 'arrays' is empty for a file without any."""
     table, meta, values = _read(path, "failure_set")
     out: dict[str, Any] = {"phi": values}
-    for name in ("chain", "cost", "logdensity", "is_failure"):
+    for name, expected in _FAILURE_COLUMNS.items():
         if name not in table.column_names:
             raise BundleError(f"{path}: missing column {name}")
-        out[name] = table.column(name).to_numpy()
+        column = table.column(name)
+        if column.type != expected:
+            raise BundleError(f"{path}: column {name} is {column.type}, expected {expected}")
+        if column.null_count:
+            raise BundleError(f"{path}: column {name} has {column.null_count} nulls; expected none")
+        out[name] = column.to_numpy()
+    bad = np.flatnonzero(~np.isfinite(out["cost"]))
+    if bad.size:
+        raise BundleError(f"{path}: column cost has {bad.size} non-finite values (first: row "
+                          f"{bad[0]}, {out['cost'][bad[0]]}); expected finite costs")
+    raw_level = meta.get("radium.failure_level")
+    try:
+        level = float(raw_level)
+    except (TypeError, ValueError):
+        level = float("nan")
+    if not np.isfinite(level):
+        raise BundleError(f"{path}: schema metadata radium.failure_level is {raw_level!r}, expected "
+                          "a finite number (the failure level J*)")
+    # write_failure_set: is_failure = cost > failure_level (strict), compared in float32; a row
+    # passes if it agrees with that or with the exact float64 comparison (they can differ only
+    # for a cost within float32 rounding of the level).
+    strict64 = out["cost"].astype(np.float64) > level
+    strict32 = out["cost"] > np.float32(level)
+    wrong = np.flatnonzero((out["is_failure"] != strict64) & (out["is_failure"] != strict32))
+    if wrong.size:
+        i = wrong[0]
+        raise BundleError(f"{path}: column is_failure disagrees with cost > radium.failure_level "
+                          f"({level}) in {wrong.size} rows (first: row {i}, cost "
+                          f"{out['cost'][i]}, is_failure {bool(out['is_failure'][i])})")
     out["arrays"] = _read_arrays(Path(path), table, meta)
     return out, meta

@@ -52,6 +52,8 @@ class RobotariumTarget:
     """search3v5 on the Robotarium (ecosystem notes §5.1): numpy-only main.py + .npy files."""
 
     name: str = "robotarium"
+    files = ("main.py", "robotarium.json", "time.npy", "seekers_repaired.npy", "seekers_nominal.npy",
+             "hiders.npy")
     units = {
         "time": ("s", "game time of each state"),
         "seeker_positions": ("m", "seeker positions (time, seeker, xy), task frame"),

@@ -9,7 +9,6 @@ every round: a reader sees the previous round's checkpoint or this one, never ha
 
 from __future__ import annotations
 
-import hashlib
 import json
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -18,6 +17,7 @@ from typing import Any
 import numpy as np
 
 from hardware_export.atomic import atomic_path, json_default
+from hardware_export.provenance import config_hash
 
 CHECKPOINT_FILE = "checkpoint.npz"
 SCHEMA_VERSION = 1
@@ -25,12 +25,6 @@ SCHEMA_VERSION = 1
 
 class CheckpointError(RuntimeError):
     """A checkpoint is missing, unreadable, or does not belong to the run being resumed."""
-
-
-def config_hash(config_dict: dict[str, Any]) -> str:
-    """SHA-256 of the config's canonical JSON: a resumed run must carry on with the same config."""
-    text = json.dumps(config_dict, sort_keys=True, separators=(",", ":"), default=str)
-    return hashlib.sha256(text.encode()).hexdigest()
 
 
 @dataclass

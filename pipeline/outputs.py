@@ -6,9 +6,6 @@ folder with a summary is a complete run.
 
 from __future__ import annotations
 
-import importlib.metadata
-import platform
-import subprocess
 from pathlib import Path
 from typing import Any
 
@@ -16,34 +13,7 @@ import numpy as np
 
 from hardware_export.atomic import atomic_path, write_json
 from hardware_export.parquet import write_failure_set, write_policy
-
-DEPENDENCIES = ("radium-pipeline", "jax", "jaxlib", "optax", "numpy", "ray", "mlflow", "pandas",
-                "pyarrow", "pyyaml", "rich", "scipy", "pypower")
-
-
-def versions() -> dict[str, str]:
-    out = {"python": platform.python_version()}
-    for name in DEPENDENCIES:
-        try:
-            out[name] = importlib.metadata.version(name)
-        except importlib.metadata.PackageNotFoundError:
-            out[name] = "not installed"
-    return out
-
-
-def git_revision() -> str | None:
-    try:
-        root = Path(__file__).resolve().parent.parent
-        sha = subprocess.run(["git", "rev-parse", "HEAD"], cwd=root, capture_output=True,
-                             text=True, timeout=5)
-        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=root,
-                               capture_output=True, text=True, timeout=5)
-        if sha.returncode:
-            return None
-        return sha.stdout.strip() + ("-dirty" if dirty.stdout.strip() else "")
-    except (OSError, subprocess.SubprocessError):
-        return None
-
+from hardware_export.provenance import git_revision, versions
 
 def _mean_pairwise_distance(x: np.ndarray) -> float:
     if x.shape[0] < 2:

@@ -12,7 +12,7 @@ from bundle_helpers import tiny_search_bundle
 from hardware_export import BundleError, load_bundle, read_failure_set, read_policy, write_bundle
 from hardware_export import bundle as bundle_module
 from hardware_export.bundle import BUNDLE_SCHEMA_VERSION, MANIFEST, sha256
-from pipeline.checkpoint import config_hash
+from hardware_export.provenance import config_hash
 from pipeline.cli import main
 
 
@@ -162,3 +162,76 @@ def test_export_cli_errors(tmp_path, capsys):
     (tmp_path / "power14" / "half").mkdir(parents=True)
     assert main(["export", "half", "--runs", str(tmp_path), "--out", str(tmp_path / "b")]) == 2
     assert "summary.json: no such file" in capsys.readouterr().err
+
+
+def _unlist(folder, name):
+    _rewrite_manifest(folder, lambda m: m.update(files=[f for f in m["files"] if f["path"] != name]))
+
+
+@pytest.mark.parametrize("name", ["seekers_repaired.npy", "main.py", "robotarium.json",
+                                  "README.md"])
+def test_changed_file_unlisted_from_manifest(copy, name):
+    with open(copy / name, "ab") as f:
+        f.write(b"\n")  # changed, and its entry taken out of the manifest to hide it
+    _unlist(copy, name)
+    with pytest.raises(BundleError, match=rf"{name}: present but not listed in manifest\.json "
+                                          r"'files'; a robotarium bundle must list all of"):
+        load_bundle(copy)
+    (copy / name).unlink()
+    with pytest.raises(BundleError, match=rf"{name}: missing and not listed in manifest\.json"):
+        load_bundle(copy)
+
+
+def test_every_target_declares_its_files():
+    expected = bundle_module._expected_files
+    assert expected(bundle_module.Path("b"), {"task": "highway_car", "target": "f1tenth_car"}) == (
+        "policy.parquet", "failures.parquet", "README.md", "policy.onnx", "policy_nominal.onnx",
+        "policy.json", "other_cars.csv", "predicted_outcomes.csv", "ros2_policy_node.py")
+    assert expected(bundle_module.Path("b"), {"task": "power14", "target": None}) == (
+        "policy.parquet", "failures.parquet", "README.md")
+
+
+@pytest.mark.parametrize("target, message", [
+    (None, r"'target' is None, but a search3v5 bundle's target is 'robotarium'"),
+    ("f1tenth_car", r"'target' is 'f1tenth_car', but a search3v5 bundle's target is 'robotarium'"),
+    ("turtlebot", r"'target' 'turtlebot' is unknown; allowed: \['f1tenth_car', 'robotarium'\]"),
+])
+def test_wrong_target(copy, target, message):
+    _rewrite_manifest(copy, lambda m: m.update(target=target))
+    with pytest.raises(BundleError, match=rf"manifest\.json: {message}"):
+        load_bundle(copy)
+
+
+@pytest.mark.parametrize("edit, message", [
+    (lambda m: m["config"].update(seed=m["config"]["seed"] + 1),
+     r"'config_hash' '[0-9a-f]{64}' does not match 'config'"),
+    (lambda m: m.update(config_hash="0" * 64), r"'config_hash' '0{64}' does not match 'config'"),
+    (lambda m: m.update(config="seed=0"), r"'config' must be the run's config object, got str"),
+    (lambda m: m.update(seed=m["seed"] + 1), r"'seed' is 1, but config\.seed is 0"),
+], ids=["config-edited", "hash-edited", "config-not-object", "seed-edited"])
+def test_config_hash_is_recomputed(copy, edit, message):
+    _rewrite_manifest(copy, edit)
+    with pytest.raises(BundleError, match=rf"manifest\.json: {message}"):
+        load_bundle(copy)
+
+
+@pytest.mark.parametrize("entry, message", [
+    ("policy.parquet", r"files\[0\] is str 'policy\.parquet', expected an object with path"),
+    ({"path": 7}, r"files\[0\]: bad file path 7"),
+])
+def test_files_entry_not_an_object(copy, entry, message):
+    _rewrite_manifest(copy, lambda m: m["files"].__setitem__(0, entry))
+    with pytest.raises(BundleError, match=rf"manifest\.json: {message}"):
+        load_bundle(copy)
+
+
+def test_bad_failures_metadata_in_a_bundle(copy):
+    path = copy / "failures.parquet"
+    table = pq.read_table(path)
+    meta = dict(table.schema.metadata)
+    del meta[b"radium.vector"]
+    pq.write_table(table.replace_schema_metadata(meta), path)
+    _refresh_checksum(copy, "failures.parquet")
+    with pytest.raises(BundleError, match=r"failures\.parquet: schema metadata radium\.vector is "
+                                          r"None, expected 'phi'"):
+        load_bundle(copy)

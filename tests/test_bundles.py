@@ -6,7 +6,8 @@ import pyarrow.parquet as pq
 import pytest
 
 from envs.task import blocks_from_sizes
-from hardware_export import BundleError, read_failure_set, read_policy, write_failure_set, write_policy
+from hardware_export import (ArrayColumn, BundleError, read_failure_set, read_policy, write_failure_set,
+                             write_policy)
 
 THETA_BLOCKS = blocks_from_sizes([("gen_p", 2, "p.u.", ""), ("gen_vm", 3, "p.u.", "")])
 PHI_BLOCKS = blocks_from_sizes([("line_state", 4, "", "")])
@@ -63,3 +64,89 @@ def test_refuses_to_write_nan_and_keeps_old_file(tmp_path):
     with pytest.raises(BundleError, match=r"shape \(rows, 5\)"):
         write_policy(tmp_path / "q.parquet", np.ones(4), THETA_BLOCKS, {})
     assert not (tmp_path / "q.parquet").exists()
+
+
+def _failure_file(tmp_path, costs=(1, 5, 2, 4, 3, 9), arrays=None):
+    phis = np.arange(len(costs) * 4, dtype=np.float32).reshape(len(costs), 4)
+    costs = np.asarray(costs, np.float32)
+    return write_failure_set(tmp_path / "f.parquet", phis, costs, -costs, 4.0, PHI_BLOCKS,
+                             {"task": "toy"}, arrays=arrays)
+
+
+def _rewrite(path, edit):
+    """Rewrite a Parquet file with edit(table, metadata) -> table (metadata edited in place)."""
+    table = pq.read_table(path)
+    meta = dict(table.schema.metadata)
+    table = edit(table, meta)
+    pq.write_table(table.replace_schema_metadata(meta), path)
+
+
+def _set_column(table, name, array):
+    return table.set_column(table.schema.get_field_index(name), name, array)
+
+
+def _drop_meta(key):
+    return lambda t, m: (m.pop(key), t)[1]
+
+
+def _set_meta(key, value):
+    return lambda t, m: (m.update({key: value}), t)[1]
+
+
+_SHORT_BLOCK = pa.FixedSizeListArray.from_arrays(pa.array(np.zeros(18, np.float32)), 3)
+_NO_SHAPE = b'[{"name": "outcome", "unit": "m"}]'
+
+
+@pytest.mark.parametrize("edit, message", [
+    (_drop_meta(b"radium.vector"), r"radium\.vector is None, expected 'phi'"),
+    (_set_meta(b"radium.blocks", b"{not json"), r"radium\.blocks is not JSON"),
+    (_set_meta(b"radium.blocks", b'[{"name": "line_state", "start": 2, "size": 4}]'),
+     r"radium\.blocks entry 0 must be .*start \+ size <= radium\.dim \(4\)"),
+    (_set_meta(b"radium.dim", b"four"), r"radium\.dim is 'four', expected a positive integer"),
+    (lambda t, m: t.drop_columns(["phi.line_state"]), r"missing column phi\.line_state"),
+    (lambda t, m: _set_column(t, "phi.line_state", _SHORT_BLOCK),
+     r"column phi\.line_state must be fixed_size_list<float>\[4\] \(block line_state"),
+    (_set_meta(b"radium.arrays", _NO_SHAPE), r"radium\.arrays entry 0 \(outcome\) needs 'shape'"),
+    (_set_meta(b"radium.arrays", b'{"outcome": [2]}'), r"radium\.arrays metadata must be a JSON list"),
+], ids=["no-vector", "blocks-not-json", "block-outside", "dim-not-int", "block-dropped",
+        "block-size", "array-no-shape", "arrays-not-list"])
+def test_bad_metadata_names_file_and_field(tmp_path, edit, message):
+    outcome = ArrayColumn(np.ones((6, 2), np.float32), "m", "an outcome")
+    path = _failure_file(tmp_path, arrays={"outcome": outcome})
+    read_failure_set(path)  # valid before the edit
+    _rewrite(path, edit)
+    with pytest.raises(BundleError, match=rf"f\.parquet: .*{message}"):
+        read_failure_set(path)
+
+
+def test_scalar_columns_round_trip_at_the_failure_level(tmp_path):
+    data, _ = read_failure_set(_failure_file(tmp_path))  # cost 4.0 == J*: not a failure (J > J*)
+    assert data["is_failure"].tolist() == [False, True, False, False, False, True]
+    assert data["cost"].dtype == np.float32 and data["chain"].dtype == np.int32
+
+
+@pytest.mark.parametrize("name, array, message", [
+    ("cost", pa.array([str(c) for c in (1, 5, 2, 4, 3, 9)]), r"column cost is string, expected float"),
+    ("cost", pa.array([1, 5, None, 4, 3, 9], pa.float32()), r"column cost has 1 nulls"),
+    ("cost", pa.array([1, 5, np.nan, 4, 3, 9], pa.float32()), r"column cost has 1 non-finite"),
+    ("chain", pa.array(np.arange(6)), r"column chain is int64, expected int32"),
+    ("logdensity", pa.array([0, 0, None, 0, 0, 0], pa.float32()), r"column logdensity has 1 nulls"),
+    ("is_failure", pa.array([True] * 6), r"column is_failure disagrees with cost > "
+                                         r"radium\.failure_level \(4\.0\) in 4 rows \(first: row 0"),
+    ("is_failure", pa.array([False, True, False, True, False, True]),  # cost == J* is no failure
+     r"column is_failure disagrees .* in 1 rows \(first: row 3, cost 4\.0, is_failure True\)"),
+], ids=["cost-strings", "cost-null", "cost-nan", "chain-int64", "logdensity-null",
+        "all-failures", "failure-at-level"])
+def test_bad_scalar_columns_name_file_and_column(tmp_path, name, array, message):
+    path = _failure_file(tmp_path)
+    _rewrite(path, lambda t, m: _set_column(t, name, array))
+    with pytest.raises(BundleError, match=rf"f\.parquet: {message}"):
+        read_failure_set(path)
+
+
+def test_bad_failure_level_metadata(tmp_path):
+    path = _failure_file(tmp_path)
+    _rewrite(path, _set_meta(b"radium.failure_level", b"high"))
+    with pytest.raises(BundleError, match=r"f\.parquet: schema metadata radium\.failure_level is "
+                                          r"'high', expected a finite number"):
+        read_failure_set(path)
