@@ -23,6 +23,7 @@ from hardware_export.onnx_policy import OPSET, build_car_policy_model, run_onnx,
 from hardware_export.parquet import BundleError
 
 PARITY_ATOL = 1e-4          # |ONNX Runtime - JAX| on every observed step (issue 6)
+OTHERS_ATOL = 1e-4          # m: other_cars.csv vs the rollout before the ego is done
 NODE_TEMPLATE = Path(__file__).with_name("car_node.py")
 SIDECAR = "policy.json"
 POLICY_FILES = {"repaired": "policy.onnx", "nominal": "policy_nominal.onnx"}
@@ -62,15 +63,82 @@ def _first_true_time(flags: np.ndarray, times: np.ndarray) -> float | None:
     return float(times[hit[0]]) if hit.size else None
 
 
+def _highway_config(task):
+    """The task's envs.highway.task.HighwayConfig (its name's config, the task's horizon),
+    checked against the task's metadata for what the other cars' trajectories depend on."""
+    import dataclasses
+
+    from envs.highway.task import _config
+
+    meta = task.metadata
+    cfg = dataclasses.replace(_config(task.name), horizon=int(meta["horizon"]))
+    same = (np.allclose(np.asarray(cfg.others_init, float), np.asarray(meta["others_init"], float))
+            and np.allclose(np.asarray(cfg.nominal_waypoints, float),
+                            np.asarray(meta["nominal_waypoints"], float))
+            and float(cfg.car.dt) == float(meta["dt_s"]))
+    if not same:
+        raise BundleError(f"{task.name}: the task's metadata does not match envs.highway.task's "
+                          "config (other cars' start, waypoints or dt)")
+    return cfg
+
+
+def others_trajectories(task, phis) -> np.ndarray:
+    """(S, T + 1, n, 4) the other cars' states [x, y, yaw, v] at t = 0, dt, .., T dt for each
+    scenario phi: envs.highway.task.others_trajectory, which does not depend on the policy (the
+    closed-loop rollout's `others` stop once the ego is done; these do not)."""
+    import jax
+    import jax.numpy as jnp
+
+    from envs.highway.task import others_trajectory
+
+    cfg = _highway_config(task)
+    traj = jax.jit(jax.vmap(lambda phi: others_trajectory(cfg, phi)))(
+        jnp.asarray(np.asarray(phis, np.float32)))
+    return np.asarray(traj, np.float64)
+
+
+def depth_range(task) -> dict[str, Any]:
+    """What the simulator's camera can see, for policy.json and the ROS node: an object is a hit
+    only nearer than render.max_dist along its pixel's ray and below render.scene_top (the ray
+    leaves the scene slab there: sky); beyond that the renderer writes render.miss_depth. On the
+    depth image (along the camera axis) that is a per-pixel limit min(max_dist, slab exit) * cos
+    (angle between the pixel's ray and the camera axis), so a real camera's returns from the
+    room above the track walls become no return, as in training."""
+    import jax.numpy as jnp
+
+    from envs.render.camera import camera_rays
+    from envs.render.trace import slab_exit
+    from envs.road import mounted_camera
+
+    meta = task.metadata
+    render, cam = meta["render"], meta["camera"]
+    rows, cols = int(render["height"]), int(render["width"])
+    camera = mounted_camera(jnp.zeros(4, jnp.float32), float(cam["mount_forward_m"]),
+                            float(cam["height_m"]), float(cam["vfov_rad"]), float(cam["pitch_down_rad"]))
+    origin, dirs, forward = camera_rays(camera, cols, rows)
+    cos = sum(np.asarray(dirs[i], np.float64) * float(forward[i]) for i in range(3))
+    max_dist = float(render["max_dist"])
+    ray_limit = np.asarray(slab_exit(float(origin[2]), dirs[2], render["scene_top"], max_dist), np.float64)
+    return {"max_range_m": max_dist, "scene_top_m": render["scene_top"],
+            "miss_value_m": float(render["miss_depth"]),
+            "rule": "a return at or beyond its pixel's limit (depth >= depth_limit_m[row][col]: "
+                    "range along the ray >= max_range_m, or above scene_top_m) is no return: "
+                    "depth = miss_value_m, as the simulator's camera; nearer depths pass unchanged",
+            "depth_limit_m": (ray_limit * cos).tolist()}
+
+
 @dataclass
 class CarTarget:
     """highway_car on the 1/10-scale car (ecosystem notes §5.2, spec §6)."""
 
     name: str = "f1tenth_car"
+    files = ("policy.onnx", "policy_nominal.onnx", "policy.json", "other_cars.csv",
+             "predicted_outcomes.csv", "ros2_policy_node.py")
     units = {
         "time": ("s", "time at the end of each 0.1 s step"),
         "ego": ("m, m, rad, m/s", "ego state [x, y, yaw, v] after each step, track frame"),
-        "others": ("m, m, rad, m/s", "other cars' states (step, car, [x, y, yaw, v]), track frame"),
+        "others": ("m, m, rad, m/s", "other cars' states (step, car, [x, y, yaw, v]), track frame, "
+                   "held with the ego's once it is done (other_cars.csv: as they drive on)"),
         "action": ("m/s^2, rad", "policy output [acceleration, steering] at each step"),
         "camera_depth": ("m", "depth image the policy saw at each step (12 x 16, 0 = no return)"),
         "reward": ("", "per-step reward"),
@@ -107,7 +175,8 @@ class CarTarget:
             BundleFile(SIDECAR, "inputs, outputs, shapes, units, normalisation, control rate, action "
                        "bounds, frames, camera and the ONNX Runtime parity check"),
             BundleFile("other_cars.csv", f"{n} failure scenarios x {steps + 1} times x 2 cars: the other "
-                       "cars' trajectories in the track frame (m, s, rad, m/s), to drive or script"),
+                       "cars' trajectories in the track frame (m, s, rad, m/s), to drive or script; "
+                       "independent of the policy (they drive on after an ego collision)"),
             BundleFile("predicted_outcomes.csv", "per scenario and policy: predicted cost, failure, "
                        "collision time, closest distance, final position"),
             BundleFile("ros2_policy_node.py", "ROS 2 (rclpy) node: depth image + odometry in, "
@@ -125,7 +194,8 @@ class CarTarget:
                 {"name": "depth", "shape": ["N", rows, cols], "dtype": "float32", "unit": "m",
                  "meaning": "depth along the camera axis, row 0 = image top; <= 0, NaN or inf = "
                             f"no return, replaced inside the graph by {spec['missing_depth_m']} m; "
-                            "no other normalisation"},
+                            "returns at or beyond the simulator camera's range (depth_range) must "
+                            "be fed as no return (ros2_policy_node.py does); no other normalisation"},
                 {"name": "ego_state", "shape": ["N", 4], "dtype": "float32", "unit": "m, m, rad, m/s",
                  "meaning": "[x, y, yaw, v] in the track frame: x along the track, y lateral "
                             "(lanes at y = -0.5 and +0.5), yaw 0 = +x, v forward speed"},
@@ -141,6 +211,7 @@ class CarTarget:
                                        "the start maps to it (x = x0 + odom x, y = y0 + odom y)"},
             "axle_length_m": meta.get("axle_length_m"),
             "camera": {"width_px": cols, "height_px": rows, **cam},
+            "depth_range": depth_range(ctx.task),
             "policy": {"kind": "LQR tracking of a waypoint plan + vision braking + 0.1 x tanh MLP "
                                "residual on depth (spec §6)",
                        "plan_points": spec["plan_shape"][0], "mlp_layers": spec["mlp_layers"],
@@ -151,16 +222,29 @@ class CarTarget:
         }
 
     def _write_scenarios(self, ctx: BundleContext, path: Path) -> None:
-        sim = ctx.simulations["repaired"]           # other cars do not depend on the policy
-        others = np.asarray(sim["others"], np.float64)                       # (S, T, n, 4)
-        init = np.asarray(ctx.task.metadata["others_init"], np.float64)      # (n, 4)
+        # The other cars' own trajectories: the closed-loop rollout freezes them with the ego once
+        # it is done (collision or finish), but on the track they drive on regardless.
+        sim = ctx.simulations["repaired"]
+        others = others_trajectories(ctx.task, ctx.failures["phi"])         # (S, T + 1, n, 4)
+        recorded = np.asarray(sim["others"], np.float64)                     # (S, T, n, 4)
+        if others.shape[:2] != (recorded.shape[0], recorded.shape[1] + 1):
+            raise BundleError(f"other_cars.csv: trajectories {others.shape} do not fit the "
+                              f"simulation's {recorded.shape}")
+        # before the ego is done the rollout's other cars are these trajectories: check it
+        done_before = np.concatenate([np.zeros_like(np.asarray(sim["done"][:, :1], bool)),
+                                      np.asarray(sim["done"][:, :-1], bool)], axis=1)
+        live = ~done_before
+        err = float(np.max(np.abs(recorded - others[:, 1:])[live], initial=0.0))
+        if not err <= OTHERS_ATOL:
+            raise BundleError(f"other_cars.csv: the other cars' trajectories differ from the "
+                              f"simulation's by {err:.3g} m before the ego is done")
         times = np.concatenate([[0.0], np.asarray(sim["time"][0], np.float64)])
         tmp = path.with_name(path.name + ".tmp")
         with open(tmp, "w", newline="") as f:
             w = csv.writer(f)
             w.writerow(["scenario", "car", "time_s", "x_m", "y_m", "yaw_rad", "v_mps"])
             for s in range(others.shape[0]):
-                states = np.concatenate([init[None], others[s]], axis=0)   # (T + 1, n, 4)
+                states = others[s]                                           # (T + 1, n, 4)
                 for car in range(states.shape[1]):
                     for k, t in enumerate(times):
                         w.writerow([s, car, f"{t:.3f}", *(f"{v:.5f}" for v in states[k, car])])
@@ -191,6 +275,8 @@ class CarTarget:
                      for p in POLICY_FILES]
             rows.append(f"| {s} | {cells[0]} | {cells[1]} |")
         table = "\n".join(rows)
+        rng, steps = depth_range(ctx.task), int(ctx.task.metadata["horizon"])
+        horizon = car_policy_spec()["horizon_s"]
         return f"""
 ## On the car
 
@@ -205,11 +291,15 @@ scenario below (largest difference in `policy.json`, allowed {PARITY_ATOL}).
 model:=policy.onnx` subscribes to a depth image (`depth_topic`, 16UC1 millimetres or 32FC1
 metres) and odometry (`odom_topic`), and publishes `ackermann_msgs/AckermannDriveStamped` on
 `/drive`. Reset the odometry with the car at the start state in `policy.json`; the node maps
-odometry to the track frame from there. Hold the deadman as usual; the node stops at the
-horizon.
+odometry to the track frame from there. Depth returns at or beyond the simulated camera's
+range ({rng['max_range_m']:g} m along each pixel's ray, `depth_range` in `policy.json`) are fed to
+the policy as no return, as in simulation. Hold the deadman as usual; the node sends the
+simulation's {steps} actions (the last at t = {horizon:g} s), then zero speed and steering.
 
 Other cars: `other_cars.csv` gives each scenario's two trajectories (track frame, m, s) to
-drive by hand, with a follow-the-carrot script, or to print as floor marks. Predicted cost J
+drive by hand, with a follow-the-carrot script, or to print as floor marks. They do not depend
+on the policy: the other cars drive them to the end even where the ego collides (the
+simulation stops its state there, not theirs). Predicted cost J
 (failure above {ctx.task.failure_level}) of each scenario (`predicted_outcomes.csv` has more):
 
 | scenario | repaired | nominal |

@@ -24,9 +24,11 @@ def quaternion_yaw(x: float, y: float, z: float, w: float) -> float:
 
 
 def depth_image_to_metres(image: np.ndarray, encoding: str, rows: int, cols: int,
-                          max_range_m: float) -> np.ndarray:
+                          depth_limit_m, miss_value_m: float = 0.0) -> np.ndarray:
     """A camera depth image (16UC1 mm or 32FC1 m, any size) -> (rows, cols) float32 metres:
-    nearest pixel at each target cell's centre; 0 (no return) stays 0, far values clip to max."""
+    nearest pixel at each target cell's centre. As the simulator's camera: no return (0, NaN,
+    inf) and returns at or beyond its range (depth >= depth_limit_m, a scalar or the (rows, cols)
+    per-pixel limit of policy.json's depth_range) become miss_value_m; nearer depths pass as is."""
     if encoding in ("16UC1", "mono16"):
         metres = np.asarray(image, np.float32) / 1000.0
     elif encoding == "32FC1":
@@ -39,8 +41,9 @@ def depth_image_to_metres(image: np.ndarray, encoding: str, rows: int, cols: int
     r = ((np.arange(rows) + 0.5) * h / rows).astype(int)
     c = ((np.arange(cols) + 0.5) * w / cols).astype(int)
     small = metres[np.ix_(r, c)]
-    small = np.where(np.isfinite(small) & (small > 0), np.minimum(small, max_range_m), 0.0)
-    return small.astype(np.float32)
+    limit = np.broadcast_to(np.asarray(depth_limit_m, np.float64), small.shape)
+    hit = np.isfinite(small) & (small > 0) & (small < limit)
+    return np.where(hit, small, np.float32(miss_value_m)).astype(np.float32)
 
 
 class PolicyCore:
@@ -63,7 +66,23 @@ class PolicyCore:
         self.x0, self.y0, self.yaw0, self.v0 = self.spec["start_state"]["ego_init"]
         self.horizon_s = float(self.spec["horizon_s"])
         self.dt = float(self.spec["dt_s"])
+        self.steps = int(self.spec["steps"])          # actions per run, the last at horizon_s
         self.bounds = self.spec["action_bounds"]
+        if "depth_range" not in self.spec:
+            raise ValueError(f"{sidecar_path}: no depth_range (the simulator camera's far cutoff); "
+                             "export the bundle again")
+        rng = self.spec["depth_range"]
+        self.depth_limit = np.asarray(rng["depth_limit_m"], np.float64)
+        if self.depth_limit.shape != (self.rows, self.cols):
+            raise ValueError(f"{sidecar_path}: depth_range.depth_limit_m has shape "
+                             f"{self.depth_limit.shape}, the camera is {(self.rows, self.cols)}")
+        self.miss_value = float(rng["miss_value_m"])
+        self.actions_sent = 0
+
+    def preprocess(self, image: np.ndarray, encoding: str) -> np.ndarray:
+        """A camera depth image -> the (rows, cols) metres the policy saw in simulation."""
+        return depth_image_to_metres(image, encoding, self.rows, self.cols, self.depth_limit,
+                                     self.miss_value)
 
     def track_state(self, odom_x: float, odom_y: float, odom_yaw: float, speed: float) -> np.ndarray:
         """Odometry (reset at the start pose) -> [x, y, yaw, v] in the track frame."""
@@ -84,8 +103,19 @@ class PolicyCore:
         return {"speed": max(0.0, speed + accel * self.dt), "acceleration": accel,
                 "steering_angle": steer, "steering_angle_velocity": 0.0, "jerk": 0.0}
 
-    def finished(self, elapsed_s: float) -> bool:
-        return elapsed_s >= self.horizon_s
+    def finished(self) -> bool:
+        """True once all `steps` actions are out (as the simulation: steps actions, the last at
+        t = (steps - 1) dt = horizon_s); counted, not timed, so clock jitter cannot drop one."""
+        return self.actions_sent >= self.steps
+
+    def tick(self, depth_m: np.ndarray, ego_state: np.ndarray, elapsed_s: float) -> dict | None:
+        """One control-timer tick: the next action's drive command, or None after the last one
+        (then the node publishes zero speed and steering)."""
+        if self.finished():
+            return None
+        accel, steer = self.act(depth_m, ego_state, elapsed_s)
+        self.actions_sent += 1
+        return self.drive_command(accel, steer, float(ego_state[3]))
 
 
 def main(argv=None) -> int:  # pragma: no cover - needs a ROS 2 installation
@@ -102,8 +132,7 @@ def main(argv=None) -> int:  # pragma: no cover - needs a ROS 2 installation
             depth_topic = self.declare_parameter("depth_topic", "/camera/depth/image_rect_raw").value
             odom_topic = self.declare_parameter("odom_topic", "/odom").value
             drive_topic = self.declare_parameter("drive_topic", "/drive").value
-            self.max_range = float(self.declare_parameter("max_range_m", 5.0).value)
-            self.core = PolicyCore(model)
+            self.core = PolicyCore(model)  # far cutoff: policy.json depth_range (the sim's camera)
             self.depth = None
             self.state = None
             self.start = None
@@ -115,8 +144,7 @@ def main(argv=None) -> int:  # pragma: no cover - needs a ROS 2 installation
         def on_depth(self, msg):
             dtype = np.uint16 if msg.encoding in ("16UC1", "mono16") else np.float32
             image = np.frombuffer(bytes(msg.data), dtype=dtype).reshape(msg.height, -1)[:, :msg.width]
-            self.depth = depth_image_to_metres(image, msg.encoding, self.core.rows, self.core.cols,
-                                               self.max_range)
+            self.depth = self.core.preprocess(image, msg.encoding)
 
         def on_odom(self, msg):
             p, q = msg.pose.pose.position, msg.pose.pose.orientation
@@ -131,11 +159,10 @@ def main(argv=None) -> int:  # pragma: no cover - needs a ROS 2 installation
             elapsed = now - self.start
             msg = AckermannDriveStamped()
             msg.header.stamp = self.get_clock().now().to_msg()
-            if not self.core.finished(elapsed):
-                accel, steer = self.core.act(self.depth, self.state, elapsed)
-                for k, v in self.core.drive_command(accel, steer, float(self.state[3])).items():
-                    setattr(msg.drive, k, float(v))
-            self.publisher.publish(msg)  # after the horizon: zero speed and steering
+            command = self.core.tick(self.depth, self.state, elapsed)
+            for k, v in (command or {}).items():
+                setattr(msg.drive, k, float(v))
+            self.publisher.publish(msg)  # after the last action: zero speed and steering
 
     rclpy.init(args=argv)
     node = RadiumPolicyNode()

@@ -104,11 +104,135 @@ def test_scenario_and_outcome_files(car_bundle):
     first = [r for r in rows if r["scenario"] == "0" and r["car"] == "0"]
     assert float(first[0]["time_s"]) == 0.0 and float(first[-1]["time_s"]) == pytest.approx(steps * 0.1)
     assert float(first[0]["x_m"]) == pytest.approx(-3.5)  # spec 6: the first other car's start
+    # the other cars' own trajectories, whatever the ego does
+    from envs import make_task
+    from envs.highway.task import _config, others_trajectory
+
+    cfg = _config("highway_car")
+    expected = np.stack([np.asarray(others_trajectory(cfg, jnp.asarray(phi)))
+                         for phi in car_bundle.failures["phi"]])
+    np.testing.assert_allclose(_csv_states(rows, *expected.shape[:3]), expected, atol=1e-5, rtol=0)
+    assert car_bundle.json("policy.json")["steps"] == steps
+    rng = car_bundle.json("policy.json")["depth_range"]
+    assert rng["max_range_m"] == make_task("highway_car").metadata["render"]["max_dist"] == 5.0
+    assert rng["miss_value_m"] == 0.0 and np.shape(rng["depth_limit_m"]) == (12, 16)
     with open(car_bundle.files["predicted_outcomes.csv"]) as fh:
         outcomes = list(csv.DictReader(fh))
     repaired = [o for o in outcomes if o["policy"] == "repaired"]
     np.testing.assert_allclose([float(o["cost"]) for o in repaired],
                                car_bundle.failures["arrays"]["repaired.cost"], rtol=1e-4)
+
+
+def _csv_states(rows, scenarios, times, cars):
+    """other_cars.csv rows -> (scenarios, times, cars, 4) [x, y, yaw, v]."""
+    out = np.full((scenarios, times, cars, 4), np.nan)
+    per = {}
+    for r in rows:
+        per.setdefault((int(r["scenario"]), int(r["car"])), []).append(
+            [float(r[k]) for k in ("x_m", "y_m", "yaw_rad", "v_mps")])
+    for (s, c), states in per.items():
+        out[s, :, c] = states
+    return out
+
+
+def test_other_cars_csv_keeps_driving_after_an_ego_collision(tmp_path):
+    """The closed loop freezes the other cars with the ego once it is done; other_cars.csv must
+    hold their policy-independent trajectories over the whole horizon (car 0 swerves into the
+    ego's overtaking lane: the highway_car policy collides at step 25 of 60)."""
+    from envs import make_task
+    from envs.highway.task import _config, others_trajectory
+    from hardware_export.bundle import BundleContext, simulate_scenarios
+    from hardware_export.car import CarTarget
+
+    task = make_task("highway_car")
+    cfg = _config("highway_car")
+    theta = np.asarray(task.init_theta(jax.random.PRNGKey(0), 1), np.float32)[0]
+    way = np.asarray(cfg.nominal_waypoints, np.float32)                 # (car, point, xy)
+    way[0, 1:, 1] = 0.6 * np.minimum(1.0, np.arange(1, 6) / 2)          # car 0 swerves left
+    phis = way.reshape(1, -1)
+    sims = simulate_scenarios(task, {"repaired": theta}, phis)
+    done = np.asarray(sims["repaired"]["done"][0])
+    assert done.any() and np.flatnonzero(done)[0] < cfg.horizon - 10, "no early collision"
+    assert bool(sims["repaired"]["collided"][0])
+    expected = np.asarray(others_trajectory(cfg, jnp.asarray(phis[0])))[None]  # (1, T + 1, 2, 4)
+    frozen = np.abs(sims["repaired"]["others"] - expected[:, 1:]).max()
+    assert frozen > 1.0  # the rollout's own `others` stop at the collision
+
+    ctx = BundleContext(tmp_path, {}, task, {"repaired": theta}, {"phi": phis}, sims)
+    CarTarget()._write_scenarios(ctx, tmp_path / "other_cars.csv")
+    with open(tmp_path / "other_cars.csv") as fh:
+        rows = list(csv.DictReader(fh))
+    assert len(rows) == 2 * (cfg.horizon + 1)
+    times = [float(r["time_s"]) for r in rows if r["car"] == "0"]
+    np.testing.assert_allclose(times, 0.1 * np.arange(cfg.horizon + 1), atol=1e-9)
+    np.testing.assert_allclose(_csv_states(rows, 1, cfg.horizon + 1, 2), expected, atol=1e-5, rtol=0)
+
+
+def _load_node(car_bundle):
+    path = car_bundle.files["ros2_policy_node.py"]
+    spec = importlib.util.spec_from_file_location("ros2_policy_node", path)
+    node = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(node)
+    return node
+
+
+@pytest.mark.parametrize("camera_height", [0.3, 0.4])
+def test_node_maps_far_returns_like_the_simulator_camera(car_bundle, camera_height):
+    """A depth frame of the track with returns beyond the simulator's range (rendered with a
+    30 m range; the camera raised so the ground near the horizon lies past 5 m along the ray):
+    the node's preprocessing gives exactly the simulator's 5 m observation (misses = 0, not 5 m
+    and not a cut on depth alone), and ONNX on it gives the JAX policy's action there."""
+    import dataclasses
+
+    from envs.highway.policy import car_policy_action
+    from envs.highway.task import _config, observe
+
+    node = _load_node(car_bundle)
+    core = node.PolicyCore(str(car_bundle.files["policy.onnx"]))
+    cfg = dataclasses.replace(_config("highway_car"), camera_height=camera_height)
+    far = dataclasses.replace(cfg, render=dataclasses.replace(cfg.render, max_dist=30.0))
+    ego = jnp.asarray([-4.0, -0.3, 0.05, 1.5], jnp.float32)
+    others = jnp.asarray(cfg.others_init, jnp.float32)
+    sim_depth = np.asarray(observe(cfg, ego, others)[0])
+    frame = np.asarray(observe(far, ego, others)[0])
+    beyond = (frame > 0) & (sim_depth == 0)
+    assert beyond.sum() >= 3  # returns the simulator's camera does not see
+    small = core.preprocess(frame, "32FC1")
+    np.testing.assert_array_equal(small, sim_depth)
+    np.testing.assert_array_equal(small[~beyond], frame[~beyond])  # nearer returns unchanged
+    clipped = np.where(frame > 0, np.minimum(frame, 5.0), 0.0)     # the old preprocessing
+    progress = 0.3
+    a = core.act(small, np.asarray(ego), elapsed_s=progress * core.horizon_s)
+    ref = car_policy_action(jnp.asarray(car_bundle.theta), jnp.asarray(sim_depth), ego,
+                            jnp.float32(progress))
+    np.testing.assert_allclose(a, np.asarray(ref), atol=PARITY_ATOL)
+    old = core.act(clipped, np.asarray(ego), elapsed_s=progress * core.horizon_s)
+    assert np.abs(np.subtract(old, a)).max() > 1e-3  # the 5 m clip gave another action
+
+
+def test_node_drops_returns_from_above_the_scene_like_the_simulator_camera(car_bundle):
+    """The simulated scene ends at render.scene_top (0.3 m): above it is sky. A real camera sees
+    the room there (a wall 1 m ahead, everywhere): the node keeps the wall's returns below 0.3 m
+    and makes those above it no return, by the point's height along each pixel's own ray."""
+    from envs import make_task
+    from envs.render.camera import camera_rays
+    from envs.road import mounted_camera
+
+    node = _load_node(car_bundle)
+    core = node.PolicyCore(str(car_bundle.files["policy.onnx"]))
+    meta = make_task("highway_car").metadata
+    cam, render = meta["camera"], meta["render"]
+    camera = mounted_camera(jnp.zeros(4, jnp.float32), cam["mount_forward_m"], cam["height_m"],
+                            cam["vfov_rad"], cam["pitch_down_rad"])
+    origin, dirs, forward = camera_rays(camera, 16, 12)
+    cos = sum(np.asarray(dirs[i]) * float(forward[i]) for i in range(3))
+    wall = np.full((12, 16), 1.0, np.float32)                        # depth along the axis
+    height = float(origin[2]) + (wall / cos) * np.asarray(dirs[2])   # of each pixel's point
+    above = height >= render["scene_top"]
+    assert 0 < above.sum() < above.size
+    small = core.preprocess(wall, "32FC1")
+    np.testing.assert_array_equal(small[above], 0.0)
+    np.testing.assert_array_equal(small[~above], 1.0)
 
 
 def test_ros2_node_core_without_ros(car_bundle):
@@ -129,16 +253,39 @@ def test_ros2_node_core_without_ros(car_bundle):
     # a RealSense-like 16UC1 millimetre image, 480 x 640, with a hole
     image = np.full((480, 640), 1500, np.uint16)
     image[:40] = 0
-    small = node.depth_image_to_metres(image, "16UC1", 12, 16, max_range_m=5.0)
+    small = core.preprocess(image, "16UC1")
     assert small.shape == (12, 16) and small[0, 0] == 0.0 and small[6, 8] == pytest.approx(1.5)
     with pytest.raises(ValueError, match="encoding"):
-        node.depth_image_to_metres(image, "rgb8", 12, 16, 5.0)
+        core.preprocess(image, "rgb8")
+    # returns at or beyond the simulated camera's range (5 m along the pixel's ray, or above
+    # the scene slab) -> no return
+    limit = core.depth_limit
+    assert limit.shape == (12, 16) and 0.0 < limit.min() < limit.max() < 5.0
+    far = np.asarray(obs["depth"][0, 7], np.float32).copy()
+    seen = far > 0
+    assert seen.any() and not seen.all()
+    far[~seen] = (limit[~seen] + np.linspace(1e-5, 4.0, (~seen).sum())).astype(np.float32)
+    far.flat[np.flatnonzero(~seen)[::2]] = 7.5
+    mapped = node.depth_image_to_metres(far, "32FC1", 12, 16, limit, core.miss_value)
+    np.testing.assert_array_equal(mapped, obs["depth"][0, 7])
+    np.testing.assert_allclose(core.act(mapped, obs["ego_state"][0, 7], 0.7), sim["action"][0, 7],
+                               atol=PARITY_ATOL)
     assert node.quaternion_yaw(0, 0, np.sin(0.3), np.cos(0.3)) == pytest.approx(0.6)
     x0, y0 = core.spec["start_state"]["ego_init"][:2]
     np.testing.assert_allclose(core.track_state(1.0, 0.1, 0.0, 1.2), [x0 + 1.0, y0 + 0.1, 0.0, 1.2], atol=1e-6)
     cmd = core.drive_command(2.0, 0.05, speed=1.0)
     assert cmd["speed"] == pytest.approx(1.2) and cmd["steering_angle"] == 0.05
-    assert core.finished(core.horizon_s) and not core.finished(0.0)
+    # the node applies all `steps` actions, the last at t = horizon_s (late timer ticks too)
+    steps = core.steps
+    assert steps == sim["action"].shape[1] == 60 and (steps - 1) * core.dt == pytest.approx(core.horizon_s)
+    fresh = node.PolicyCore(str(car_bundle.files["policy.onnx"]))
+    commands = [fresh.tick(obs["depth"][0, min(k, steps - 1)], obs["ego_state"][0, min(k, steps - 1)],
+                           elapsed_s=k * fresh.dt + 0.004) for k in range(steps + 3)]
+    assert all(c is not None for c in commands[:steps]) and commands[steps:] == [None] * 3
+    assert fresh.finished() and fresh.actions_sent == steps
+    last = commands[steps - 1]
+    np.testing.assert_allclose([last["acceleration"], last["steering_angle"]], sim["action"][0, -1],
+                               atol=PARITY_ATOL)
 
 
 def test_changed_onnx_byte_is_named(car_bundle, tmp_path):
