@@ -5,7 +5,9 @@ Why: `make render TASK=...` shows a person what a policy sees without adding an 
 
 from __future__ import annotations
 
+import os
 import struct
+import tempfile
 import zlib
 from pathlib import Path
 
@@ -52,7 +54,14 @@ def write_png(path, image, lo: float | None = None, hi: float | None = None,
         pixels = pixels.repeat(scale, axis=0).repeat(scale, axis=1)
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp")  # atomic: a reader never sees half a PNG
-    tmp.write_bytes(encode_png(pixels))
-    tmp.replace(path)
+    # atomic: a reader never sees half a PNG; a unique temporary name, so two writers of the
+    # same path (two `make render` at once) do not write into one file
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as f:
+            f.write(encode_png(pixels))
+        os.replace(tmp, path)
+    finally:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
     return path

@@ -8,6 +8,8 @@ a JSON string (layout size, how it was trained, the measured test failure rate).
 from __future__ import annotations
 
 import json
+import os
+import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -46,9 +48,15 @@ def save_theta0(path: Path, theta: np.ndarray, info: dict) -> Path:
     """Write theta and info atomically (temporary file, then rename)."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp.npz")
-    np.savez(tmp, theta=np.asarray(theta, np.float32), info=np.asarray(json.dumps(info, sort_keys=True)))
-    tmp.replace(path)
+    # a unique temporary name: two `make pretrain` of one task at once do not share one file
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as f:
+            np.savez(f, theta=np.asarray(theta, np.float32), info=np.asarray(json.dumps(info, sort_keys=True)))
+        os.replace(tmp, path)
+    finally:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
     return path
 
 
