@@ -313,6 +313,9 @@ def _main(argv: list[str] | None) -> int:
     if args.resume:
         if args.method is not None or args.seed is not None or args.config is not None:
             parser.error("--resume continues a run with its own config: no --method, --seed or --config")
+        if args.print_config:  # it would start the run instead
+            parser.error("--print-config shows a new run's config; a resumed run's own is in "
+                         "runs/<task>/<run_id>/checkpoint.npz (and its MLflow params)")
         from pipeline.coordinator import resume_experiment
 
         try:

@@ -99,6 +99,9 @@ def test_cli_overrides_after_options(capsys):
                  "rounds=5", "--print-config"]) == 0
     out = capsys.readouterr().out
     assert "rounds: 5" in out and "method: r0" in out and "seed: 3" in out
+    with pytest.raises(SystemExit):  # not a silent start of the resumed run
+        main(["experiment", "power57", "--resume", "some-run", "--print-config"])
+    assert "--print-config shows a new run's config" in capsys.readouterr().err
 
 
 @pytest.mark.parametrize("method", ["r0", "gd_a", "gd_r", "l2c"])
