@@ -230,29 +230,21 @@ def test_resume_refuses_what_would_change_the_result(project, reference):
     assert (run_dir / CHECKPOINT_FILE).exists()
 
 
-def test_a_run_whose_mlflow_run_is_gone_resumes_without_tracking(project):
-    """The error names the way out, tracking.enabled=false, and resume accepts it (it changes
-    where the run logs, not what it computes)."""
-    logged = run_experiment(load_config("power14", FAULT + ["executor=local",
-                                                            f"tracking.uri=sqlite:///{project / 'a.db'}"]))
-    (logged.run_dir / "summary.json").unlink()  # as if stopped after its last checkpoint
-    elsewhere = f"tracking.uri=sqlite:///{project / 'empty.db'}"
-    with pytest.raises(ConfigError, match="pass tracking.enabled=false to resume without it"):
-        resume_experiment(logged.run_id, [elsewhere], task="power14")
-    resumed = resume_experiment(logged.run_id, [elsewhere, "tracking.enabled=false"], task="power14")
-    np.testing.assert_array_equal(resumed.final_theta, logged.final_theta)
-
-
-def test_a_run_in_its_own_runs_dir_resumes_from_there(project):
-    """output.runs_dir=... says where to look (a retried sweep cell passes its own)."""
+def test_a_run_kept_elsewhere_without_its_mlflow_store_resumes(project):
+    """output.runs_dir=... says where to look (a retried sweep cell passes its own). A run whose
+    MLflow run is gone gets an error naming the way out, tracking.enabled=false, and resume
+    accepts it: both change where the run is and logs, not what it computes."""
     elsewhere = project / "elsewhere"
-    done = run_experiment(load_config("power14", FAULT + ["executor=local", "tracking.enabled=false",
-                                                          f"output.runs_dir={elsewhere}"]))
+    done = run_experiment(load_config("power14", FAULT + [
+        "executor=local", f"output.runs_dir={elsewhere}", f"tracking.uri=sqlite:///{project / 'a.db'}"]))
     assert done.run_dir.parent.parent == elsewhere
     (done.run_dir / "summary.json").unlink()  # as if stopped after its last checkpoint
     with pytest.raises(CheckpointError, match="no run"):
         resume_experiment(done.run_id, task="power14")
-    resumed = resume_experiment(done.run_id, [f"output.runs_dir={elsewhere}"], task="power14")
+    there = [f"output.runs_dir={elsewhere}", f"tracking.uri=sqlite:///{project / 'empty.db'}"]
+    with pytest.raises(ConfigError, match="pass tracking.enabled=false to resume without it"):
+        resume_experiment(done.run_id, there, task="power14")
+    resumed = resume_experiment(done.run_id, there + ["tracking.enabled=false"], task="power14")
     assert resumed.run_dir == done.run_dir and (done.run_dir / "summary.json").exists()
     np.testing.assert_array_equal(resumed.final_theta, done.final_theta)
 
