@@ -132,6 +132,9 @@ def run_experiment(config: ExperimentConfig, run_id: str | None = None, console=
     run_id = checkpoint.run_id if checkpoint is not None else (run_id or new_run_id())
     run_dir = run_dir_for(config, run_id)
 
+    from hardware_export.provenance import git_revision
+
+    code = git_revision() or "unknown"  # the code this process runs, read before any round
     keys = init_keys(config.seed)
     test_phis = np.asarray(task.sample_phi(keys.test_set, config.evaluation.test_set_size), np.float32)
     first_round = (checkpoint.round_index if checkpoint is not None else 0) + 1
@@ -147,7 +150,8 @@ def run_experiment(config: ExperimentConfig, run_id: str | None = None, console=
             thetas=np.asarray(task.init_theta(keys.init_theta, config.chains), np.float32),
             phis=np.asarray(task.sample_phi(keys.init_phi, config.chains), np.float32),
             theta_logdensity=np.full(config.chains, -np.inf, np.float32),
-            phi_logdensity=np.full(config.chains, -np.inf, np.float32))
+            phi_logdensity=np.full(config.chains, -np.inf, np.float32),
+            extra={"git": code})
     else:
         state = checkpoint
         state.config = config.to_dict()
@@ -328,7 +332,8 @@ def run_experiment(config: ExperimentConfig, run_id: str | None = None, console=
             best_chain=best, phis=state.phis, phi_logdensity=state.phi_logdensity,
             failure_costs=failure_costs, history=state.history, wall_time=wall, tracker=tracker,
             experiment=experiment, resumed_from=first_round - 1 if checkpoint is not None else None,
-            timing=timing)
+            timing=timing, git=state.extra.get("git", code),
+            git_resumed=code if checkpoint is not None else None)
         tracker.log_metrics({**_prefixed("final/initial", state.initial),
                              **_prefixed("final/repaired", state.repaired),
                              "final/wall_time_seconds": wall,

@@ -25,12 +25,14 @@ def _mean_pairwise_distance(x: np.ndarray) -> float:
 def write_run_outputs(*, run_dir: Path, run_id: str, config, task, method, initial, repaired,
                       final_theta, best_chain, phis, phi_logdensity, failure_costs, history,
                       wall_time, tracker, experiment, resumed_from=None,
-                      timing=None) -> dict[str, Any]:
+                      timing=None, git: str | None = None, git_resumed: str | None = None) -> dict[str, Any]:
+    """git: the code revision the run started with (read at its start: commits made while it
+    runs are not its code); git_resumed: the revision a resumed run continued with."""
     import pandas as pd
 
     run_dir.mkdir(parents=True, exist_ok=True)
     provenance = {"task": task.name, "run_id": run_id, "method": config.method,
-                  "seed": config.seed, "git": git_revision() or "unknown"}
+                  "seed": config.seed, "git": git or git_revision() or "unknown"}
     write_policy(run_dir / "policy.parquet", final_theta, task.theta_blocks,
                  {**provenance, "chain": best_chain, "test_metrics": repaired})
     write_failure_set(run_dir / "failures.parquet", phis, failure_costs, phi_logdensity,
@@ -50,7 +52,7 @@ def write_run_outputs(*, run_dir: Path, run_id: str, config, task, method, initi
         "config": config.to_dict(), "method_flags": method._asdict(),
         "mlflow": {"tracking_uri": getattr(tracker, "uri", None), "experiment": experiment,
                    "experiment_id": tracker.experiment_id, "run_id": tracker.run_id},
-        "versions": versions(), "git": provenance["git"],
+        "versions": versions(), "git": provenance["git"], "git_resumed": git_resumed,
         "files": ["policy.parquet", "failures.parquet", "rounds.csv", "checkpoint.npz", "summary.json"],
     }
     write_json(run_dir / "summary.json", summary)

@@ -104,6 +104,22 @@ def test_cli_overrides_after_options(capsys):
     assert "--print-config shows a new run's config" in capsys.readouterr().err
 
 
+def test_the_run_records_the_code_it_started_with(isolated_project, monkeypatch):
+    """summary.json's git is read at the run's start: a commit made while a long run goes on is
+    not its code (it used to be read when the outputs were written, at the end)."""
+    import hardware_export.provenance as provenance
+    from toy_task import register_toy_task
+
+    revisions = iter(["started-with", "committed-meanwhile"])
+    monkeypatch.setattr(provenance, "git_revision", lambda: next(revisions, "committed-meanwhile"))
+    config = load_config("power14", SMALL + [f"task={register_toy_task()}", "method=gd_r",
+                                             "tracking.enabled=false"])
+    result = run_experiment(config)
+    assert result.summary["git"] == "started-with" and result.summary["git_resumed"] is None
+    _, meta = read_policy(result.run_dir / "policy.parquet")
+    assert meta["radium.git"] == "started-with"
+
+
 @pytest.mark.parametrize("method", ["r0", "gd_a", "gd_r", "l2c"])
 def test_every_method_runs(method, isolated_project):
     """Every method through the whole pipeline, on the toy task (r1 is small_run's, on power14)."""
