@@ -176,6 +176,18 @@ def _short(value: Any, limit: int = 80) -> str:
     return text if len(text) <= limit else text[:limit - 3] + "..."
 
 
+def _meta_number(path, meta: dict[str, str], key: str, parse, valid, expected: str):
+    """parse(meta[key]), which must satisfy `valid`; else BundleError naming the file and key."""
+    raw = meta.get(key)
+    try:
+        value = parse(raw)
+    except (TypeError, ValueError):
+        value = None
+    if value is None or not valid(value):
+        raise BundleError(f"{path}: schema metadata {key} is {raw!r}, expected {expected}")
+    return value
+
+
 def _is_int(value: Any) -> bool:
     return isinstance(value, int) and not isinstance(value, bool)
 
@@ -250,14 +262,8 @@ def _read(path: str | Path, kind: str) -> tuple[pa.Table, dict[str, str], np.nda
     if vector != _VECTORS[kind]:
         raise BundleError(f"{path}: schema metadata radium.vector is {vector!r}, expected "
                           f"{_VECTORS[kind]!r} for a {kind} file")
-    raw_dim = meta.get("radium.dim")
-    try:
-        dim = int(raw_dim)
-    except (TypeError, ValueError):
-        dim = 0
-    if dim < 1:
-        raise BundleError(f"{path}: schema metadata radium.dim is {raw_dim!r}, expected a positive "
-                          f"integer (the length of {vector})")
+    dim = _meta_number(path, meta, "radium.dim", int, lambda d: d >= 1,
+                       f"a positive integer (the length of {vector})")
     blocks = _blocks(path, meta, vector, dim)
     column = _fixed_list_column(path, table, vector, dim)
     values = np.asarray(column.combine_chunks().flatten(), np.float32).reshape(-1, dim)
@@ -296,14 +302,8 @@ def read_failure_set(path: str | Path) -> tuple[dict[str, Any], dict[str, str]]:
     if bad.size:
         raise BundleError(f"{path}: column cost has {bad.size} non-finite values (first: row "
                           f"{bad[0]}, {out['cost'][bad[0]]}); expected finite costs")
-    raw_level = meta.get("radium.failure_level")
-    try:
-        level = float(raw_level)
-    except (TypeError, ValueError):
-        level = float("nan")
-    if not np.isfinite(level):
-        raise BundleError(f"{path}: schema metadata radium.failure_level is {raw_level!r}, expected "
-                          "a finite number (the failure level J*)")
+    level = _meta_number(path, meta, "radium.failure_level", float, np.isfinite,
+                         "a finite number (the failure level J*)")
     # write_failure_set: is_failure = cost > failure_level (strict), compared in float32; a row
     # passes if it agrees with that or with the exact float64 comparison (they can differ only
     # for a cost within float32 rounding of the level).
