@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 
 from pipeline.study_report import (GRADIENT_FREE, METHOD_LABELS, METHOD_ORDER, ZERO_FAILURE_RATE,
-                                   normaliser)
+                                   task_normaliser)
 
 COLOURS = {"l2c": "#8c564b", "r0": "#ff7f0e", "gd_r": "#7f7f7f", "gd_a": "#1f77b4", "r1": "#d62728"}
 
@@ -69,8 +69,7 @@ def convergence_figure(cells: list[dict], tasks, path: Path) -> Path:
         rows = [c for c in cells if c["task"] == task and c["p99_history"]]
         if not rows:
             continue
-        values = np.concatenate([[v for _, v in r["p99_history"]] for r in rows])
-        norm = normaliser(values.max(), values.min())
+        norm = task_normaliser([c for c in cells if c["task"] == task])  # the table's scale
         for method in (m for m in METHOD_ORDER if any(r["method"] == m for r in rows)):
             curves = [dict(r["p99_history"]) for r in rows if r["method"] == method]
             steps = sorted(set.intersection(*(set(c) for c in curves)))

@@ -37,6 +37,13 @@ def normaliser(values_max: float, values_min: float):
     return lambda v: (np.asarray(v, float) - m) / span
 
 
+def task_normaliser(rows: list[dict]):
+    """The normaliser of one task's table (spec §5): M = the largest final p99 cost of any of its
+    runs, m from the smallest final mean cost. The convergence figure uses it too, so both read
+    on one scale (its round-0 points may lie above 1)."""
+    return normaliser(max(r["p99_cost"] for r in rows), min(r["mean_cost"] for r in rows))
+
+
 def collect_cells(study: dict, client) -> list[dict[str, Any]]:
     """One row per (task, method, seed): final metrics, p99 history and failure set, from MLflow."""
     import os
@@ -123,7 +130,7 @@ def summarise(cells: list[dict], tasks, methods) -> list[dict]:
             continue
         task = make_task(task_name)
         reference = prior_reference(task)
-        norm = normaliser(max(r["p99_cost"] for r in rows), min(r["mean_cost"] for r in rows))
+        norm = task_normaliser(rows)
         for r in rows:
             r["mean_cost_normalised"] = float(norm(r["mean_cost"]))
             r["p99_cost_normalised"] = float(norm(r["p99_cost"]))
@@ -137,13 +144,16 @@ def summarise(cells: list[dict], tasks, methods) -> list[dict]:
                         "p99_cost_normalised", "failure_spread", "failure_modes", "failing_members"):
                 values = np.array([r[key] for r in mine], float)
                 out[f"{key}_mean"] = float(values.mean())
-                out[f"{key}_std"] = float(values.std(ddof=1)) if len(values) > 1 else 0.0
+                # one seed has no spread: NaN ("n/a" in the tables), not 0
+                out[f"{key}_std"] = float(values.std(ddof=1)) if len(values) > 1 else float("nan")
             table.append(out)
     return table
 
 
 def orderings(table: list[dict]) -> list[dict]:
-    """The paper's claims per task: R1 <= GD_a and R1 <= GD_r, R0 <= L2C (mean test failure rate)."""
+    """The paper's claims per task: R1 <= GD_a and R1 <= GD_r, R0 <= L2C (mean test failure rate);
+    'tie' says the two means are equal (power57's R0 and L2C both fail everywhere), which the
+    counts of orderings that hold should not take as support."""
     out = []
     for task in dict.fromkeys(r["task"] for r in table):
         fr = {r["method"]: r["failure_rate_mean"] for r in table if r["task"] == task}
@@ -151,7 +161,8 @@ def orderings(table: list[dict]) -> list[dict]:
             if better in fr and worse in fr:
                 out.append({"task": task, "claim": f"{METHOD_LABELS[better]} <= {METHOD_LABELS[worse]}",
                             "left": fr[better], "right": fr[worse],
-                            "holds": bool(fr[better] <= fr[worse])})
+                            "holds": bool(fr[better] <= fr[worse]),
+                            "tie": bool(fr[better] == fr[worse])})
     return out
 
 
@@ -222,7 +233,9 @@ def write_report(folder: Path, out_dir: Path | None = None, tracker=None, consol
 
 
 def _pm(row: dict, key: str, digits: int = 3) -> str:
-    return f"{row[f'{key}_mean']:.{digits}f} ± {row[f'{key}_std']:.{digits}f}"
+    from pipeline.sweep import mean_pm_std
+
+    return mean_pm_std(row, key, digits)
 
 
 def render_markdown(study: dict, table, claims, runtimes, out_dir: Path) -> str:
@@ -285,7 +298,7 @@ def render_markdown(study: dict, table, claims, runtimes, out_dir: Path) -> str:
         "| task | claim | left | right | holds |",
         "|---|---|---|---|---|",
         *[f"| {c['task']} | {c['claim']} | {c['left']:.3f} | {c['right']:.3f} | "
-          f"{'yes' if c['holds'] else '**no**'} |" for c in claims],
+          f"{'tie' if c.get('tie') else 'yes' if c['holds'] else '**no**'} |" for c in claims],
         "",
     ]
     if runtimes:
@@ -296,7 +309,7 @@ def render_markdown(study: dict, table, claims, runtimes, out_dir: Path) -> str:
             f"{runtimes[0]['trials']} prior samples, on this machine, next to the paper's "
             "(Threadripper 3990X, mean of 100).",
             "",
-            "| task | forward (s) | with AD (s) | AD / forward | paper forward (s) | paper with AD (s) |",
+            "| task | forward (s) | with AD (s) | median AD / median forward | paper forward (s) | paper with AD (s) |",
             "|---|---|---|---|---|---|",
             *[f"| {r['task']} | {r['forward_mean_s']:.2e} ± {r['forward_std_s']:.1e} "
               f"| {r['with_ad_mean_s']:.2e} ± {r['with_ad_std_s']:.1e} | {r['ad_over_forward']:.2f} "

@@ -304,9 +304,16 @@ def results_table(cells: list[dict[str, Any]], methods: Sequence[str]) -> list[d
                                                            "failure_mean_pairwise_distance"]:
             values = np.array([r[key] for r in rows], float)
             out[f"{key}_mean"] = float(values.mean())
-            out[f"{key}_std"] = float(values.std(ddof=1)) if len(values) > 1 else 0.0
+            # one seed has no spread: NaN (an empty cell in results.csv, "n/a" on screen), not 0
+            out[f"{key}_std"] = float(values.std(ddof=1)) if len(values) > 1 else float("nan")
         table.append(out)
     return table
+
+
+def mean_pm_std(row: dict[str, Any], key: str, digits: int = 3) -> str:
+    """'mean ± std' of `key` in a table row; 'mean ± n/a' where one seed gives no spread."""
+    std = row[f"{key}_std"]
+    return f"{row[f'{key}_mean']:.{digits}f} ± " + ("n/a" if np.isnan(std) else f"{std:.{digits}f}")
 
 
 def print_table(console, task: str, table: list[dict[str, Any]]) -> None:
@@ -317,7 +324,5 @@ def print_table(console, task: str, table: list[dict[str, Any]]) -> None:
         view.add_column(column, justify="right")
     for row in table:
         view.add_row(row["method"], str(row["seeds"]),
-                     f"{row['test_failure_rate_mean']:.3f} ± {row['test_failure_rate_std']:.3f}",
-                     f"{row['test_mean_cost_mean']:.3f} ± {row['test_mean_cost_std']:.3f}",
-                     f"{row['test_p99_cost_mean']:.3f} ± {row['test_p99_cost_std']:.3f}")
+                     *(mean_pm_std(row, f"test_{k}") for k in ("failure_rate", "mean_cost", "p99_cost")))
     console.print(view)

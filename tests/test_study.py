@@ -77,6 +77,9 @@ def test_orderings_report_which_claims_hold():
              for m, v in (("r1", 0.1), ("gd_a", 0.2), ("gd_r", 0.05), ("r0", 0.3), ("l2c", 0.9))]
     claims = {c["claim"]: c["holds"] for c in orderings(table)}
     assert claims == {"R1 <= GD_a": True, "R1 <= GD_r": False, "R0 <= L2C": True}
+    tied = [{**r, "failure_rate_mean": 1.0} if r["method"] in ("r0", "l2c") else r for r in table]
+    ties = {c["claim"]: c["tie"] for c in orderings(tied)}  # power57: both fail everywhere
+    assert ties == {"R1 <= GD_a": False, "R1 <= GD_r": False, "R0 <= L2C": True}
 
 
 @pytest.mark.slow

@@ -27,12 +27,17 @@ def test_results_table_groups_by_method():
     assert table[1]["test_p99_cost_std"] == pytest.approx(np.std([10.0, 30.0], ddof=1))
 
 
-def test_results_table_single_seed_has_zero_std():
+def test_results_table_single_seed_has_no_std():
+    """One seed has no spread: NaN (an empty results.csv cell, "n/a" on screen), not a 0 that
+    reads as four identical seeds."""
+    from pipeline.sweep import mean_pm_std
+
     cells = [{"method": "r1", "seed": 0, "predicted_failures": 2,
               "failure_mean_pairwise_distance": 1.0,
               **{f"test_{k}": 1.0 for k in ("failure_rate", "mean_cost", "p99_cost", "max_cost")}}]
     (row,) = results_table(cells, ["r1"])
-    assert row["seeds"] == 1 and row["test_mean_cost_std"] == 0.0
+    assert row["seeds"] == 1 and np.isnan(row["test_mean_cost_std"])
+    assert mean_pm_std(row, "test_mean_cost") == "1.000 ± n/a"
 
 
 def test_tables_after_each_cell_survive_an_interrupted_sweep(tmp_path):
