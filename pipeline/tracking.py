@@ -11,6 +11,7 @@ import fcntl
 import functools
 import math
 import signal
+import sys
 import threading
 import time
 from pathlib import Path
@@ -85,6 +86,21 @@ class NullTracker:
     def last_step(self, key: str) -> int: return -1
 
 
+def _loggable(metrics: Mapping[str, float], step: int | None) -> Iterator[tuple[str, float]]:
+    """The finite (key, value) pairs, which MLflow can store. NaN means "not measured" here (a
+    round without a test evaluation, one seed's spread) and is left out quietly; an infinite
+    value is a result MLflow cannot hold, so it is left out with a warning (rounds.csv keeps it)."""
+    for key, value in metrics.items():
+        if value is None:
+            continue
+        value = float(value)
+        if math.isfinite(value):
+            yield key, value
+        elif not math.isnan(value):
+            print(f"warning: MLflow cannot store {key} = {value} (step {step}); it is in the run "
+                  f"folder's rounds.csv / summary.json only", file=sys.stderr)
+
+
 class MlflowTracker:
     """One MLflow run, written through MlflowClient (no global fluent state)."""
 
@@ -136,8 +152,7 @@ class MlflowTracker:
         from mlflow.entities import Metric
 
         now = int(time.time() * 1000)
-        items = [Metric(k, float(v), now, step or 0) for k, v in metrics.items()
-                 if v is not None and math.isfinite(float(v))]
+        items = [Metric(k, v, now, step or 0) for k, v in _loggable(metrics, step)]
         for i in range(0, len(items), 1000):
             self._client.log_batch(self.run_id, metrics=items[i:i + 1000])
 
@@ -161,8 +176,7 @@ class MlflowTracker:
         from mlflow.entities import Metric
 
         now = int(time.time() * 1000)
-        items = [Metric(k, float(v), now, step) for metrics, step in rows for k, v in metrics.items()
-                 if v is not None and math.isfinite(float(v))]
+        items = [Metric(k, v, now, step) for metrics, step in rows for k, v in _loggable(metrics, step)]
         for i in range(0, len(items), 1000):
             self._client.log_batch(self.run_id, metrics=items[i:i + 1000])
 
