@@ -14,6 +14,7 @@ from typing import Any
 import numpy as np
 
 from pipeline.runtime import project_dir
+from pipeline.sweep import mean_pm_std
 
 METHOD_ORDER = ("l2c", "r0", "gd_r", "gd_a", "r1")  # gradient-free | gradient-based (paper)
 GRADIENT_FREE = ("l2c", "r0")
@@ -233,8 +234,6 @@ def write_report(folder: Path, out_dir: Path | None = None, tracker=None, consol
 
 
 def _pm(row: dict, key: str, digits: int = 3) -> str:
-    from pipeline.sweep import mean_pm_std
-
     return mean_pm_std(row, key, digits)
 
 
