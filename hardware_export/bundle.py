@@ -31,6 +31,7 @@ from typing import Any, Mapping, Protocol
 import numpy as np
 
 from hardware_export.atomic import write_json
+from hardware_export.provenance import config_hash, git_revision, versions
 from hardware_export.parquet import (ArrayColumn, BundleError, read_failure_set, read_policy,
                                      write_failure_set)
 
@@ -207,7 +208,6 @@ def write_bundle(run_dir: str | Path, out_dir: str | Path = "bundles", *,
 
     An existing bundle of the same run is replaced (by rename, never half-written)."""
     from envs import make_task
-    from hardware_export.provenance import config_hash, git_revision, versions
 
     run_dir = Path(run_dir)
     summary_path = run_dir / "summary.json"
@@ -301,12 +301,12 @@ def _expected_files(root: Path, manifest: dict[str, Any]) -> tuple[str, ...]:
     task, target = manifest.get("task"), manifest.get("target")
     if not isinstance(task, str) or not task:
         raise BundleError(f"{manifest_path}: 'task' is {task!r}, expected a task name")
-    known = sorted({target_for(t).name for t in TARGETS})
-    if target is not None and target not in known:
-        raise BundleError(f"{manifest_path}: 'target' {target!r} is unknown; allowed: "
-                          f"{known} or null (a task without a hardware target)")
     own = target_for(task)
     if target != getattr(own, "name", None):
+        known = sorted({target_for(t).name for t in TARGETS})  # every target: only to say so
+        if target is not None and target not in known:
+            raise BundleError(f"{manifest_path}: 'target' {target!r} is unknown; allowed: "
+                              f"{known} or null (a task without a hardware target)")
         raise BundleError(f"{manifest_path}: 'target' is {target!r}, but a {task} bundle's target "
                           f"is {getattr(own, 'name', None)!r}")
     return REQUIRED_FILES + (tuple(own.files) if own is not None else ())
@@ -314,8 +314,6 @@ def _expected_files(root: Path, manifest: dict[str, Any]) -> tuple[str, ...]:
 
 def _check_config(root: Path, manifest: dict[str, Any]) -> None:
     """manifest 'config_hash' is config_hash('config'), and 'seed' / 'method' agree with it."""
-    from hardware_export.provenance import config_hash
-
     manifest_path = root / MANIFEST
     config = manifest.get("config")
     if not isinstance(config, dict):
