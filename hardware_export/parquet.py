@@ -124,6 +124,11 @@ def write_failure_set(path: str | Path, phis: np.ndarray, costs: np.ndarray,
     n = phis.shape[0]
     costs = np.asarray(costs, np.float32).reshape(n)
     logdensity = np.asarray(logdensity, np.float32).reshape(n)
+    for name, column in (("cost", costs), ("logdensity", logdensity)):
+        bad = np.flatnonzero(~np.isfinite(column))
+        if bad.size:
+            raise BundleError(f"{name}: refusing to write {bad.size} non-finite values (first: row "
+                              f"{bad[0]}, {column[bad[0]]}); a failure set's {name} must be finite")
     extra = {"chain": pa.array(np.arange(n, dtype=np.int32)),
              "cost": pa.array(costs), "logdensity": pa.array(logdensity),
              "is_failure": pa.array(costs > failure_level)}
@@ -298,10 +303,11 @@ def read_failure_set(path: str | Path) -> tuple[dict[str, Any], dict[str, str]]:
         if column.null_count:
             raise BundleError(f"{path}: column {name} has {column.null_count} nulls; expected none")
         out[name] = column.to_numpy()
-    bad = np.flatnonzero(~np.isfinite(out["cost"]))
-    if bad.size:
-        raise BundleError(f"{path}: column cost has {bad.size} non-finite values (first: row "
-                          f"{bad[0]}, {out['cost'][bad[0]]}); expected finite costs")
+    for name in ("cost", "logdensity"):
+        bad = np.flatnonzero(~np.isfinite(out[name]))
+        if bad.size:
+            raise BundleError(f"{path}: column {name} has {bad.size} non-finite values (first: "
+                              f"row {bad[0]}, {out[name][bad[0]]}); expected finite values")
     level = _meta_number(path, meta, "radium.failure_level", float, np.isfinite,
                          "a finite number (the failure level J*)")
     # write_failure_set: is_failure = cost > failure_level (strict), compared in float32; a row

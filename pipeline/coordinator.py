@@ -230,6 +230,7 @@ def run_experiment(config: ExperimentConfig, run_id: str | None = None, console=
                     failure_costs, test_costs = evaluator.costs(thetas[best], phis, test_phis)
                 else:
                     failure_costs = evaluator.failure_costs(thetas[best], phis)
+                check_finite(task.name, "predicted-failure cost", failure_costs, i)
                 out = _prefixed("predicted", evaluator.statistics(failure_costs, "failure"))
                 repaired = None
                 if with_test:
@@ -319,6 +320,7 @@ def run_experiment(config: ExperimentConfig, run_id: str | None = None, console=
         # were all done before the interruption evaluates them here
         failure_costs = (last_failure_costs if last_failure_costs is not None
                          else evaluator.failure_costs(final_theta, state.phis))
+        check_finite(task.name, "predicted-failure cost", failure_costs, config.rounds)
         wall = previous_seconds + time.perf_counter() - wall_start  # the run, not its views
         from pipeline.views import has_camera, write_run_views
 

@@ -66,6 +66,19 @@ def test_refuses_to_write_nan_and_keeps_old_file(tmp_path):
     assert not (tmp_path / "q.parquet").exists()
 
 
+@pytest.mark.parametrize("column", ["cost", "logdensity"])
+def test_refuses_to_write_a_failure_set_with_non_finite_values(tmp_path, column):
+    path = _failure_file(tmp_path)
+    costs = np.array([1, 5, 2, 4, 3, 9], np.float32)
+    values = {"cost": costs.copy(), "logdensity": -costs}
+    values[column][2] = np.nan
+    with pytest.raises(BundleError, match=rf"{column}: refusing to write 1 non-finite values "
+                                          r"\(first: row 2, nan\)"):
+        write_failure_set(path, np.zeros((6, 4)), values["cost"], values["logdensity"], 4.0,
+                          PHI_BLOCKS, {"task": "toy"})
+    np.testing.assert_array_equal(read_failure_set(path)[0]["cost"], costs)  # the old file stays
+
+
 def _failure_file(tmp_path, costs=(1, 5, 2, 4, 3, 9), arrays=None):
     phis = np.arange(len(costs) * 4, dtype=np.float32).reshape(len(costs), 4)
     costs = np.asarray(costs, np.float32)
@@ -131,12 +144,14 @@ def test_scalar_columns_round_trip_at_the_failure_level(tmp_path):
     ("cost", pa.array([1, 5, np.nan, 4, 3, 9], pa.float32()), r"column cost has 1 non-finite"),
     ("chain", pa.array(np.arange(6)), r"column chain is int64, expected int32"),
     ("logdensity", pa.array([0, 0, None, 0, 0, 0], pa.float32()), r"column logdensity has 1 nulls"),
+    ("logdensity", pa.array([0, 0, 0, -np.inf, 0, 0], pa.float32()),
+     r"column logdensity has 1 non-finite values \(first: row 3, -inf\)"),
     ("is_failure", pa.array([True] * 6), r"column is_failure disagrees with cost > "
                                          r"radium\.failure_level \(4\.0\) in 4 rows \(first: row 0"),
     ("is_failure", pa.array([False, True, False, True, False, True]),  # cost == J* is no failure
      r"column is_failure disagrees .* in 1 rows \(first: row 3, cost 4\.0, is_failure True\)"),
 ], ids=["cost-strings", "cost-null", "cost-nan", "chain-int64", "logdensity-null",
-        "all-failures", "failure-at-level"])
+        "logdensity-inf", "all-failures", "failure-at-level"])
 def test_bad_scalar_columns_name_file_and_column(tmp_path, name, array, message):
     path = _failure_file(tmp_path)
     _rewrite(path, lambda t, m: _set_column(t, name, array))

@@ -120,6 +120,45 @@ def test_the_run_records_the_code_it_started_with(isolated_project, monkeypatch)
     assert meta["radium.git"] == "started-with"
 
 
+def test_a_simulator_that_returns_nan_ends_the_run_with_a_clear_error(isolated_project):
+    """A NaN cost names the task, the quantity and the entries, and leaves no complete run."""
+    import jax.numpy as jnp
+
+    from envs import register_task
+    from pipeline.evaluator import SimulationError
+    from toy_task import small_gaussian_task
+
+    register_task("toy_nan", lambda: small_gaussian_task(
+        "toy_nan", lambda theta, phi: jnp.where(phi[0] > 0, jnp.nan, jnp.sum(phi ** 2)), 6.0))
+    config = load_config("power14", SMALL + ["task=toy_nan", "method=gd_r", "tracking.enabled=false"])
+    with pytest.raises(SimulationError, match=r"task toy_nan: non-finite test-set cost of the "
+                                              r"initial policy at round 0 \(entries \[\d+"):
+        run_experiment(config, run_id="nan")
+    assert not (isolated_project / "runs" / "toy_nan" / "nan" / "summary.json").exists()
+
+
+def test_a_nan_predicted_failure_cost_is_refused_before_it_is_written(isolated_project, monkeypatch):
+    """The failure set's costs are checked like the test set's: a NaN never reaches
+    failures.parquet, the metrics or summary.json."""
+    from pipeline.evaluator import PolicyEvaluator, SimulationError
+    from toy_task import register_toy_task
+
+    real_costs = PolicyEvaluator.costs
+
+    def costs_with_a_nan_failure(self, theta, phis, test_phis):
+        failure_costs, test_costs = real_costs(self, theta, phis, test_phis)
+        return np.where(np.arange(failure_costs.size) == 2, np.nan, failure_costs), test_costs
+
+    monkeypatch.setattr(PolicyEvaluator, "costs", costs_with_a_nan_failure)
+    config = load_config("power14", SMALL + [f"task={register_toy_task()}", "method=gd_r",
+                                             "evaluation.test_every=1", "tracking.enabled=false"])
+    with pytest.raises(SimulationError, match=r"task toy_quadratic: non-finite predicted-failure "
+                                              r"cost at round 1 \(entries \[2\]\)"):
+        run_experiment(config, run_id="nan")
+    run_dir = isolated_project / "runs" / "toy_quadratic" / "nan"
+    assert not (run_dir / "summary.json").exists() and not (run_dir / "failures.parquet").exists()
+
+
 @pytest.mark.parametrize("method", ["r0", "gd_a", "gd_r", "l2c"])
 def test_every_method_runs(method, isolated_project):
     """Every method through the whole pipeline, on the toy task (r1 is small_run's, on power14)."""
