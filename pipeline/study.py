@@ -146,9 +146,11 @@ def run_study(plan: StudyPlan, address: str | None = None, report: bool = True,
                           f"({' '.join(plan.overrides.get(task, ())) or 'conf as is'})")
             running = record.setdefault("running", {})
             interrupted = running.get(task)  # a sweep this study started and did not finish
+            # where the task's sweep keeps its folder (a task's overrides may move it)
+            runs_dir = load_config(task, plan.overrides.get(task, ())).output.runs_dir
             if interrupted:
                 try:
-                    load_sweep_record(task, interrupted)
+                    load_sweep_record(task, interrupted, runs_dir)
                 except ConfigError:  # stopped before it wrote its record: start it again
                     interrupted = None
             if not interrupted:
@@ -158,7 +160,7 @@ def run_study(plan: StudyPlan, address: str | None = None, report: bool = True,
             result = run_sweep(task, plan.methods, plan.seeds, plan.overrides.get(task, ()),
                                address=address, console=console,
                                tags={"radium.study_id": study_id}, resume=interrupted,
-                               sweep_id=running[task])
+                               sweep_id=running[task], resume_runs_dir=runs_dir)
             sweep_record = json.loads((result.sweep_dir / "sweep.json").read_text())
             record["sweeps"][task] = {"sweep_id": result.sweep_id,
                                       "sweep_dir": str(result.sweep_dir),

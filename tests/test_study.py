@@ -183,10 +183,14 @@ def test_rollout_timing_of_a_toy_task():
         assert 0 < median < 1.0 and mean > 0 and std >= 0
 
 
-def test_a_continued_study_resumes_its_interrupted_sweep(isolated_project, monkeypatch):
+@pytest.mark.parametrize("runs_dir", [None, "elsewhere"])
+def test_a_continued_study_resumes_its_interrupted_sweep(isolated_project, monkeypatch, runs_dir):
     """The study names each task's sweep before it starts it: Ctrl-C inside the sweep, then
     `--continue`, resumes that sweep (make sweep RESUME=...; tests/test_sweep.py runs one) instead
-    of starting the task's grid again. The sweep itself is a stand-in here, no Ray."""
+    of starting the task's grid again, also where the task's overrides move its runs elsewhere.
+    The sweep itself is a stand-in here, no Ray."""
+    import dataclasses
+
     import pipeline.sweep as sweep
     from pipeline.study import run_study
     from pipeline.sweep import SweepResult, write_tables
@@ -194,9 +198,9 @@ def test_a_continued_study_resumes_its_interrupted_sweep(isolated_project, monke
     calls = []
 
     def fake_sweep(task, methods, seeds, overrides, address=None, console=None, tags=None,
-                   resume=None, sweep_id=None):
-        calls.append({"resume": resume, "sweep_id": sweep_id})
-        folder = isolated_project / "runs" / task / (resume or sweep_id)
+                   resume=None, sweep_id=None, resume_runs_dir=None):
+        calls.append({"resume": resume, "sweep_id": sweep_id, "resume_runs_dir": resume_runs_dir})
+        folder = isolated_project / (runs_dir or "runs") / task / (resume or sweep_id)
         write_tables(folder, [], methods, {"sweep_id": resume or sweep_id, "task": task,
                                            "methods": list(methods), "seeds": list(seeds),
                                            "overrides": list(overrides), "cells_total": 2,
@@ -207,6 +211,9 @@ def test_a_continued_study_resumes_its_interrupted_sweep(isolated_project, monke
 
     monkeypatch.setattr(sweep, "run_sweep", fake_sweep)
     plan = load_study_plan("smoke", tasks=["power14"], methods=["r1"], seeds=[0, 1])
+    if runs_dir:
+        plan = dataclasses.replace(plan, overrides={
+            "power14": (*plan.overrides.get("power14", ()), f"output.runs_dir={runs_dir}")})
     with pytest.raises(KeyboardInterrupt):
         run_study(plan, report=False)
     (record_file,) = (isolated_project / "runs" / "study").glob("*/study.json")
@@ -214,6 +221,7 @@ def test_a_continued_study_resumes_its_interrupted_sweep(isolated_project, monke
     assert record["sweeps"] == {} and record["running"]["power14"] == calls[0]["sweep_id"]
     run_study(plan, report=False, study_id=record["study_id"])
     assert calls[1]["resume"] == calls[0]["sweep_id"]
+    assert calls[1]["resume_runs_dir"] == (runs_dir or "runs")
     record = json.loads(record_file.read_text())
     assert record["sweeps"]["power14"]["sweep_id"] == calls[0]["sweep_id"]
     assert record["running"] == {} and record["sweeps"]["power14"]["wall_time_seconds"] == 10.0
