@@ -114,21 +114,29 @@ def write_policy(path: str | Path, theta: np.ndarray, blocks, provenance: Mappin
     return _write(_table("theta", theta, blocks, {}, meta), path)
 
 
+# a failure's cost is always measured; its log-density is NaN where the method samples no
+# failures (gd_r: the failure set is its prior draws), never infinite
+_NON_FINITE = {"cost": "non-finite", "logdensity": "infinite"}
+_ALLOWED = {"cost": "finite costs",
+            "logdensity": "finite log-densities (NaN: the method samples no failures)"}
+
+
 def write_failure_set(path: str | Path, phis: np.ndarray, costs: np.ndarray,
                       logdensity: np.ndarray, failure_level: float, blocks,
                       provenance: Mapping[str, Any],
                       arrays: Mapping[str, ArrayColumn] | None = None) -> Path:
-    """One row per failure: chain, phi (flat and per block), cost J, log-density, is_failure,
-    and optional per-row `arrays` (e.g. simulated trajectories) with their shapes and units."""
+    """One row per failure: chain, phi (flat and per block), cost J, log-density (NaN where the
+    method samples no failures), is_failure, and optional per-row `arrays` (e.g. simulated trajectories) with their shapes and units."""
     phis = np.asarray(phis, np.float32)
     n = phis.shape[0]
     costs = np.asarray(costs, np.float32).reshape(n)
     logdensity = np.asarray(logdensity, np.float32).reshape(n)
-    for name, column in (("cost", costs), ("logdensity", logdensity)):
-        bad = np.flatnonzero(~np.isfinite(column))
+    for name, column, bad in (("cost", costs, ~np.isfinite(costs)),
+                              ("logdensity", logdensity, np.isinf(logdensity))):
+        bad = np.flatnonzero(bad)
         if bad.size:
-            raise BundleError(f"{name}: refusing to write {bad.size} non-finite values (first: row "
-                              f"{bad[0]}, {column[bad[0]]}); a failure set's {name} must be finite")
+            raise BundleError(f"{name}: refusing to write {bad.size} {_NON_FINITE[name]} values "
+                              f"(first: row {bad[0]}, {column[bad[0]]}); expected {_ALLOWED[name]}")
     extra = {"chain": pa.array(np.arange(n, dtype=np.int32)),
              "cost": pa.array(costs), "logdensity": pa.array(logdensity),
              "is_failure": pa.array(costs > failure_level)}
@@ -303,11 +311,11 @@ def read_failure_set(path: str | Path) -> tuple[dict[str, Any], dict[str, str]]:
         if column.null_count:
             raise BundleError(f"{path}: column {name} has {column.null_count} nulls; expected none")
         out[name] = column.to_numpy()
-    for name in ("cost", "logdensity"):
-        bad = np.flatnonzero(~np.isfinite(out[name]))
+    for name, bad in (("cost", ~np.isfinite(out["cost"])), ("logdensity", np.isinf(out["logdensity"]))):
+        bad = np.flatnonzero(bad)
         if bad.size:
-            raise BundleError(f"{path}: column {name} has {bad.size} non-finite values (first: "
-                              f"row {bad[0]}, {out[name][bad[0]]}); expected finite values")
+            raise BundleError(f"{path}: column {name} has {bad.size} {_NON_FINITE[name]} values "
+                              f"(first: row {bad[0]}, {out[name][bad[0]]}); expected {_ALLOWED[name]}")
     level = _meta_number(path, meta, "radium.failure_level", float, np.isfinite,
                          "a finite number (the failure level J*)")
     # write_failure_set: is_failure = cost > failure_level (strict), compared in float32; a row

@@ -35,6 +35,8 @@ def write_run_outputs(*, run_dir: Path, run_id: str, config, task, method, initi
                   "seed": config.seed, "git": git or git_revision() or "unknown"}
     write_policy(run_dir / "policy.parquet", final_theta, task.theta_blocks,
                  {**provenance, "chain": best_chain, "test_metrics": repaired})
+    if not method.predict:  # the failures are prior draws: no failure log-density was computed
+        phi_logdensity = np.full(phis.shape[0], np.nan, np.float32)
     write_failure_set(run_dir / "failures.parquet", phis, failure_costs, phi_logdensity,
                       task.failure_level, task.phi_blocks, provenance)
     with atomic_path(run_dir / "rounds.csv") as tmp:

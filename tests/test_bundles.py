@@ -71,9 +71,9 @@ def test_refuses_to_write_a_failure_set_with_non_finite_values(tmp_path, column)
     path = _failure_file(tmp_path)
     costs = np.array([1, 5, 2, 4, 3, 9], np.float32)
     values = {"cost": costs.copy(), "logdensity": -costs}
-    values[column][2] = np.nan
-    with pytest.raises(BundleError, match=rf"{column}: refusing to write 1 non-finite values "
-                                          r"\(first: row 2, nan\)"):
+    values[column][2] = np.nan if column == "cost" else np.inf  # NaN log-density: not sampled
+    with pytest.raises(BundleError, match=rf"{column}: refusing to write 1 (non-finite|infinite) "
+                                          r"values \(first: row 2, (nan|inf)\)"):
         write_failure_set(path, np.zeros((6, 4)), values["cost"], values["logdensity"], 4.0,
                           PHI_BLOCKS, {"task": "toy"})
     np.testing.assert_array_equal(read_failure_set(path)[0]["cost"], costs)  # the old file stays
@@ -145,7 +145,7 @@ def test_scalar_columns_round_trip_at_the_failure_level(tmp_path):
     ("chain", pa.array(np.arange(6)), r"column chain is int64, expected int32"),
     ("logdensity", pa.array([0, 0, None, 0, 0, 0], pa.float32()), r"column logdensity has 1 nulls"),
     ("logdensity", pa.array([0, 0, 0, -np.inf, 0, 0], pa.float32()),
-     r"column logdensity has 1 non-finite values \(first: row 3, -inf\)"),
+     r"column logdensity has 1 infinite values \(first: row 3, -inf\)"),
     ("is_failure", pa.array([True] * 6), r"column is_failure disagrees with cost > "
                                          r"radium\.failure_level \(4\.0\) in 4 rows \(first: row 0"),
     ("is_failure", pa.array([False, True, False, True, False, True]),  # cost == J* is no failure

@@ -172,10 +172,13 @@ def test_every_method_runs(method, isolated_project):
     assert np.all(np.isfinite(result.final_theta)) and result.summary["config"]["method"] == method
     theta0 = np.asarray(make_task("toy_quadratic").init_theta(init_keys(0).init_theta, 4))
     phis0 = np.asarray(make_task("toy_quadratic").sample_phi(init_keys(0).init_phi, 4))
+    failures, _ = read_failure_set(result.run_dir / "failures.parquet")
     if method == "gd_r":  # no prediction: the failures are the initial prior draws
         np.testing.assert_array_equal(result.final_phis, phis0)
+        assert np.all(np.isnan(failures["logdensity"]))  # none was computed
     else:
         assert not np.array_equal(result.final_phis, phis0)
+        assert np.all(np.isfinite(failures["logdensity"]))
     assert not np.array_equal(result.final_theta, theta0[result.summary["final_policy_chain"]])
 
 
@@ -238,3 +241,40 @@ def test_first_opens_of_a_fresh_sqlite_store_at_once_leave_it_usable(tmp_path):
     assert [p.returncode for p in procs] == [0] * 4, "\n".join(o[-2000:] for o in outputs)
     names = {e.name for e in MlflowClient(tracking_uri=uri).search_experiments()}
     assert {"e0", "e1", "e2", "e3"} <= names
+
+
+def test_metrics_mlflow_cannot_store_are_left_out_nan_quietly_inf_with_a_warning(capsys):
+    """NaN means "not measured" (a round without test figures) and is skipped quietly; an
+    infinite cost is a result, so its absence from MLflow is said (rounds.csv keeps it)."""
+    from pipeline.tracking import _loggable
+
+    kept = dict(_loggable({"a": 1.5, "b": float("nan"), "c": float("inf"), "d": None, "e": 2}, 3))
+    assert kept == {"a": 1.5, "e": 2.0}
+    err = capsys.readouterr().err
+    assert "warning: MLflow cannot store c = inf (step 3)" in err and " b " not in err
+
+
+def test_a_failure_while_drawing_the_views_leaves_a_run_that_resumes(isolated_project, monkeypatch):
+    """summary.json marks a complete run folder, so the views are written before it: a view that
+    fails leaves an incomplete run with its checkpoint, which resume finishes."""
+    import pipeline.views as views
+    from pipeline.coordinator import resume_experiment
+    from toy_task import register_toy_task
+
+    drawn = []
+
+    def failing_views(*args, **kwargs):
+        raise RuntimeError("the renderer broke")
+
+    monkeypatch.setattr(views, "has_camera", lambda task: True)
+    monkeypatch.setattr(views, "write_run_views", failing_views)
+    config = load_config("power14", SMALL + [f"task={register_toy_task()}", "method=gd_r",
+                                             "tracking.enabled=false"])
+    with pytest.raises(RuntimeError, match="the renderer broke"):
+        run_experiment(config, run_id="views")
+    run_dir = isolated_project / "runs" / "toy_quadratic" / "views"
+    assert (run_dir / "checkpoint.npz").exists() and not (run_dir / "summary.json").exists()
+    monkeypatch.setattr(views, "write_run_views", lambda *args: drawn.append(args[0]))
+    result = resume_experiment("views", [])
+    assert drawn == [run_dir] and result.summary["resumed_from_round"] == config.rounds
+    assert (run_dir / "summary.json").exists()

@@ -213,7 +213,10 @@ def test_population_update_splits_across_workers_and_compiles_once():
                                    rtol=1e-5, atol=1e-6)
     positions, ld, info = whole
     assert positions.shape == (2 * half, 2) and ld.shape == (2 * half,) and info.nan_count.dtype == jnp.int32
-    assert np.all(np.asarray(info.acceptance_rate) >= 0) and np.all(np.asarray(info.acceptance_rate) <= 1)
+    # the accept rate counts accepted moves (reference: num_accepts / num_steps), not mean alpha
+    accepted = np.asarray(info.acceptance_rate) * SETTINGS.steps_per_round
+    np.testing.assert_allclose(accepted, np.round(accepted), atol=1e-5)
+    assert 0 < accepted.sum() < accepted.size * SETTINGS.steps_per_round  # some taken, some not
     np.testing.assert_array_equal(np.asarray(info.logdensity), np.asarray(ld))
     # a new tau and the quench flag are traced arguments: no new compilation
     compiled = R1_REPAIR._cache_size()
