@@ -165,3 +165,46 @@ def test_bad_failure_level_metadata(tmp_path):
     with pytest.raises(BundleError, match=r"f\.parquet: schema metadata radium\.failure_level is "
                                           r"'high', expected a finite number"):
         read_failure_set(path)
+
+
+def test_atomic_writers_of_one_path_never_share_a_temporary_and_a_failure_keeps_the_old_file(
+        tmp_path, monkeypatch):
+    """theta0 files, PNGs and run files go through envs.atomic.atomic_path: each writer gets its
+    own temporary (two `make render` of one task at once), and an error leaves the old file."""
+    import threading
+
+    import envs.render.png as png_module
+    from envs.atomic import atomic_path
+    from envs.render.png import write_png
+    from envs.weights import save_theta0
+
+    target, inside = tmp_path / "f.bin", threading.Barrier(2)
+    temporaries = []
+
+    def writer(data: bytes):
+        with atomic_path(target) as tmp:
+            temporaries.append(tmp)
+            inside.wait(timeout=10)  # both writers hold their temporary at once
+            tmp.write_bytes(data)
+
+    threads = [threading.Thread(target=writer, args=(bytes([i]) * 1000,)) for i in range(2)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    assert len(set(temporaries)) == 2 and target.read_bytes() in (b"\0" * 1000, b"\1" * 1000)
+    theta_file = save_theta0(tmp_path / "theta0.npz", np.arange(3.0), {"method": "test"})
+    png = write_png(tmp_path / "view.png", np.zeros((2, 2)))
+    with pytest.raises(ValueError, match="broke"), atomic_path(theta_file) as tmp:
+        tmp.write_bytes(b"half")
+        raise ValueError("broke")
+    np.testing.assert_array_equal(np.load(theta_file)["theta"], np.arange(3.0))
+
+    def encode_fails(pixels):
+        raise MemoryError("no room for the PNG")
+
+    monkeypatch.setattr(png_module, "encode_png", encode_fails)
+    with pytest.raises(MemoryError):
+        write_png(png, np.ones((2, 2)))
+    assert png.read_bytes().startswith(b"\x89PNG")
+    assert not list(tmp_path.glob(".*tmp"))  # no temporary left behind

@@ -278,3 +278,33 @@ def test_a_failure_while_drawing_the_views_leaves_a_run_that_resumes(isolated_pr
     result = resume_experiment("views", [])
     assert drawn == [run_dir] and result.summary["resumed_from_round"] == config.rounds
     assert (run_dir / "summary.json").exists()
+
+
+@pytest.mark.parametrize("interrupt_at", ["initial evaluation", "round 2"])
+def test_ctrl_c_says_whether_there_is_a_run_to_resume(isolated_project, monkeypatch, capsys,
+                                                       interrupt_at):
+    """Before the first checkpoint there is nothing to resume, and the CLI says so instead of a
+    RESUME= hint for a run folder without a checkpoint; after it, the hint names the run."""
+    from pipeline.evaluator import PolicyEvaluator
+    from toy_task import register_toy_task
+
+    real_costs, calls = PolicyEvaluator.costs, []
+
+    def costs_then_ctrl_c(self, *args):
+        calls.append(1)
+        if interrupt_at == "initial evaluation" or len(calls) == 3:  # the initial one, round 1, 2
+            raise KeyboardInterrupt
+        return real_costs(self, *args)
+
+    monkeypatch.setattr(PolicyEvaluator, "costs", costs_then_ctrl_c)
+    args = ["experiment", "power14", *SMALL, f"task={register_toy_task()}", "method=gd_r",
+            "evaluation.test_every=1", "tracking.enabled=false", "output.export_bundle=false"]
+    assert main(args) == 130
+    err = capsys.readouterr().err
+    if interrupt_at == "initial evaluation":
+        assert "interrupted before the first checkpoint: nothing to resume" in err
+        assert "RESUME=" not in err
+    else:
+        (run_dir,) = (isolated_project / "runs" / "toy_quadratic").iterdir()
+        assert (f"interrupted after round 1; continue it with "
+                f"`make experiment TASK=toy_quadratic RESUME={run_dir.name}`") in err

@@ -5,13 +5,13 @@ Why: `make render TASK=...` shows a person what a policy sees without adding an 
 
 from __future__ import annotations
 
-import os
 import struct
-import tempfile
 import zlib
 from pathlib import Path
 
 import numpy as np
+
+from envs.atomic import atomic_path
 
 
 def to_uint8(image, lo: float | None = None, hi: float | None = None) -> np.ndarray:
@@ -52,16 +52,7 @@ def write_png(path, image, lo: float | None = None, hi: float | None = None,
     pixels = arr if arr.dtype == np.uint8 else to_uint8(arr, lo, hi)
     if scale > 1:
         pixels = pixels.repeat(scale, axis=0).repeat(scale, axis=1)
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    # atomic: a reader never sees half a PNG; a unique temporary name, so two writers of the
-    # same path (two `make render` at once) do not write into one file
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(encode_png(pixels))
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
+    # atomic: a reader never sees half a PNG, and two `make render` at once never share a file
+    with atomic_path(path) as tmp:
+        tmp.write_bytes(encode_png(pixels))
     return path

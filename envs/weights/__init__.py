@@ -8,11 +8,11 @@ a JSON string (layout size, how it was trained, the measured test failure rate).
 from __future__ import annotations
 
 import json
-import os
-import tempfile
 from pathlib import Path
 
 import numpy as np
+
+from envs.atomic import atomic_path
 
 WEIGHTS_DIR = Path(__file__).resolve().parent
 
@@ -46,17 +46,10 @@ def load_theta0(task: str, size: int) -> tuple[np.ndarray, dict]:
 
 def save_theta0(path: Path, theta: np.ndarray, info: dict) -> Path:
     """Write theta and info atomically (temporary file, then rename)."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    # a unique temporary name: two `make pretrain` of one task at once do not share one file
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            np.savez(f, theta=np.asarray(theta, np.float32), info=np.asarray(json.dumps(info, sort_keys=True)))
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
+    # a unique temporary name: two `make pretrain` of one task at once do not share one file;
+    # a file object, since np.savez appends .npz to a file name that lacks it
+    with atomic_path(path) as tmp, open(tmp, "wb") as f:
+        np.savez(f, theta=np.asarray(theta, np.float32), info=np.asarray(json.dumps(info, sort_keys=True)))
     return path
 
 
