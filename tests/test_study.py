@@ -225,3 +225,23 @@ def test_a_continued_study_resumes_its_interrupted_sweep(isolated_project, monke
     record = json.loads(record_file.read_text())
     assert record["sweeps"]["power14"]["sweep_id"] == calls[0]["sweep_id"]
     assert record["running"] == {} and record["sweeps"]["power14"]["wall_time_seconds"] == 10.0
+
+
+def test_convergence_figure_reads_on_the_table_scale(tmp_path, monkeypatch):
+    """Each curve's last point is the table's normalised p99 (mean over seeds), though the
+    round-0 p99 lies far above every final one (it used to set the figure's own M)."""
+    import pipeline.study_figures as figures
+    from pipeline.study_report import task_normaliser
+
+    cells = [{"task": "toy", "method": method, "seed": seed, "mean_cost": mean, "p99_cost": p99,
+              "p99_history": [(0, 50.0), (1, p99 + 3.0), (2, p99)]}
+             for method, seed, mean, p99 in (("r1", 0, 2.0, 6.0), ("r1", 1, 2.5, 8.0),
+                                             ("gd_r", 0, 1.0, 4.0))]
+    shown = []
+    monkeypatch.setattr(figures, "_save", lambda fig, path: shown.append(fig) or path)
+    figures.convergence_figure(cells, ["toy"], tmp_path / "c.png")
+    lines = {line.get_label(): line.get_ydata() for line in shown[0].axes[0].get_lines()}
+    norm = task_normaliser(cells)
+    np.testing.assert_allclose(lines[figures.METHOD_LABELS["r1"]][-1], np.mean(norm(np.array([6.0, 8.0]))))
+    np.testing.assert_allclose(lines[figures.METHOD_LABELS["gd_r"]][-1], norm(4.0))
+    assert lines[figures.METHOD_LABELS["gd_r"]][0] > 1  # round 0 above the table's worst final p99
