@@ -6,6 +6,7 @@ Tiny images (16x12) and small step budgets; compiled functions are shared by mod
 
 from __future__ import annotations
 
+import dataclasses
 import struct
 import zlib
 
@@ -219,6 +220,23 @@ def test_soft_shadow_gradient_matches_finite_differences():
         eps = 1e-6
         fd = np.array([(vis(c + eps * e) - vis(c - eps * e)) / (2 * eps) for e in np.eye(3)])
         np.testing.assert_allclose(g, fd, rtol=1e-5, atol=1e-8)
+
+
+def test_shadows_marched_on_the_exact_min_union_match_the_smooth_ones_away_from_junctions():
+    """hard_min_shadow (the drones' renders) samples min_i d_i in the shadow march: two spheres
+    1.5 m apart, a ground in their shadows, and the images agree to 1e-3 with real shadows."""
+    ground = Plane(jnp.zeros(3), jnp.asarray([0.0, 0.0, 1.0]), jnp.asarray([0.6, 0.6, 0.6]))
+    scene = Scene((Sphere(jnp.asarray([4.0, -0.8, 0.9]), jnp.float32(0.5), jnp.asarray([0.9, 0.2, 0.2])),
+                   Sphere(jnp.asarray([4.5, 0.8, 0.7]), jnp.float32(0.4), jnp.asarray([0.2, 0.9, 0.2]))),
+                  ground)
+    camera = look_at(jnp.asarray([0.0, 0.0, 2.0]), jnp.asarray([4.0, 0.0, 0.5]), fov_y=np.deg2rad(60.0))
+    light = jnp.asarray([0.3, 0.2, 1.0])
+    cfg = dataclasses.replace(CFG, hit_tol=2e-2, normal_eps=1e-3)
+    rgb = {name: np.asarray(jax.jit(lambda sc: render_rgbd(sc, camera, light, c).rgb)(scene))
+           for name, c in (("smooth", cfg), ("hard", dataclasses.replace(cfg, hard_min_shadow=True)),
+                           ("none", dataclasses.replace(cfg, shadow_steps=0)))}
+    assert np.max(np.abs(rgb["smooth"] - rgb["none"])) > 0.2  # the shadows are there
+    np.testing.assert_allclose(rgb["hard"], rgb["smooth"], atol=1e-3)
 
 
 def test_smooth_union_and_subtraction():

@@ -18,6 +18,8 @@ class RenderConfig:
     march_compact_after: int = 0     # > 0: after this many steps only the still-moving rays march
     march_chunk: int = 512           # on, this many at a time (trace.march); 0: all rays, all steps
     shadow_steps: int = 16           # fixed budget of the soft-shadow march (0: no shadows)
+    hard_min_shadow: bool = False    # the shadow march samples the exact min union (no exp per
+                                     # term; equal to the smooth one away from junctions)
     sharpness: float = 100.0         # smooth-union sharpness k (union <= min, within log(n)/k)
     hard_min_march: bool = False     # march the exact min union (cheaper), refine on the smooth one
     max_dist: float = 30.0           # rays stop here; depth of a miss is `miss_depth`

@@ -111,7 +111,9 @@ def render_rgbd(scene: Scene, camera: Camera, light_dir: Array, cfg: RenderConfi
     if dist is not None and cfg.shadow_steps > 0:
         lift = 2.0 * cfg.hit_tol
         start = tuple(p[i] + lift * n[i] for i in range(3))
-        visible = soft_shadow(dist, start, light, cfg)
+        shadow_dist = ((lambda q: scene_distance(scene.objects, q, None)) if cfg.hard_min_shadow
+                       else dist)
+        visible = soft_shadow(shadow_dist, start, light, cfg)
     else:
         visible = jnp.ones_like(h.t)
     rgb = lambert(albedo, n, light, visible, cfg.ambient)
