@@ -37,6 +37,8 @@ from __future__ import annotations
 import logging
 import math
 import os
+import signal
+import threading
 import time
 from dataclasses import dataclass, field
 from typing import Sequence
@@ -82,12 +84,27 @@ def ensure_ray(address: str | None = None) -> bool:
         return False
     start = time.perf_counter()
     address = address or os.environ.get("RAY_ADDRESS") or None
+    sigterm_handler = _python_sigterm_handler()
     if address:
         ray.init(address=address, ignore_reinit_error=True)
     else:
         start_local_ray(_local_cpus())
+    if sigterm_handler is not None:
+        # ray.init installs its C++ core's failure-signal handler for SIGTERM underneath Python's
+        # (it prints a stack and aborts: exit -6, no checkpoint message, MLflow run left RUNNING);
+        # the CLI's SIGTERM-as-Ctrl-C handler goes back in place
+        signal.signal(signal.SIGTERM, sigterm_handler)
     _started_ray, _init_seconds = True, time.perf_counter() - start
     return True
+
+
+def _python_sigterm_handler():
+    """The Python SIGTERM handler of this (main) thread's process, or None (default, ignored, or
+    not the main thread, where signal handlers cannot be set)."""
+    if threading.current_thread() is not threading.main_thread():
+        return None
+    handler = signal.getsignal(signal.SIGTERM)
+    return handler if callable(handler) else None
 
 
 def start_local_ray(num_cpus: int) -> None:

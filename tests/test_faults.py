@@ -1,9 +1,10 @@
-"""Runs that survive faults: a killed chain actor, a killed driver, Ctrl-C, a simulator that raises.
+"""Runs that survive faults: a killed chain actor, a killed driver, SIGTERM (Ctrl-C's path), a
+simulator that raises.
 
-The slow and raising tasks (tests/plugins/fault_tasks.py) are power14 plus a host callback, loaded
-in the driver and in every actor through $RADIUM_TASK_MODULES; power14_slow computes exactly what
-power14 does, so every disturbed run is compared with an undisturbed power14 run of the same
-config and seed (tolerances as in test_ray_executor: XLA may vectorise a block differently).
+The slow and raising tasks (tests/plugins/fault_tasks.py) are power14 with a slow evaluation or a
+simulator that raises, loaded in the driver and in every actor through $RADIUM_TASK_MODULES;
+power14_slow computes exactly what power14 does, so every disturbed run is compared with an
+undisturbed power14 run of the same config and seed (tolerances as in test_ray_executor: XLA may vectorise a block differently).
 """
 
 from __future__ import annotations
@@ -32,7 +33,8 @@ from test_ray_executor import assert_same_run  # noqa: E402
 ROOT = Path(__file__).resolve().parent.parent
 PLUGIN = ROOT / "tests" / "plugins" / "fault_tasks.py"
 ROUNDS = 6
-FAULT = [f"rounds={ROUNDS}", "steps_per_round=3", "quench_rounds=2", "chains=4", "ray.chains_per_actor=4",
+# two chains per actor: the kernels of test_ray_executor's 4-chain layout on 2 CPUs, compiled once
+FAULT = [f"rounds={ROUNDS}", "steps_per_round=3", "quench_rounds=2", "chains=4", "ray.chains_per_actor=2",
          "evaluation.test_set_size=64", "output.progress=false", "output.export_bundle=false"]
 
 
@@ -102,7 +104,8 @@ def _mlflow_run(project: Path, run_id: str):
 def test_simulator_error_in_actor_ends_the_run(ray_cluster, project):
     from pipeline.ray_executor import ChainActorError
 
-    config = _config("power14_raising", "executor=ray", "tracking.enabled=false")
+    config = _config("power14_raising", "executor=ray", "ray.chains_per_actor=4",  # 2 actors
+                     "tracking.enabled=false")
     start = time.monotonic()
     with pytest.raises(ChainActorError, match=r"task power14_raising: .*FloatingPointError: power "
                                               r"flow diverged"):
@@ -150,7 +153,8 @@ def test_killed_actor_ctrl_c_killed_driver_then_resume(ray_cluster, tmp_path, mo
     CPU, so one run takes all the faults):
     1. SIGKILL of a chain actor after round 1: Ray restarts it, the coordinator re-seeds it from the
        last completed round and runs that round again (counted in the checkpoint).
-    2. Ctrl-C: the driver exits 130 naming RESUME=<run_id>, its chain actors stop, MLflow says KILLED.
+    2. SIGTERM (`kill`, `timeout`, a stopped RayJob), which the CLI turns into Ctrl-C's SIGINT: the
+       driver exits 130 naming RESUME=<run_id>, its chain actors stop, MLflow says KILLED.
     3. `--resume` in a new driver on Ray, SIGKILLed at least one round later (no clean-up at all).
     4. `--resume` again, here in-process (the executor may change on resume): the run ends as if
        never disturbed, in the same MLflow run, each round logged exactly once."""
@@ -162,7 +166,7 @@ def test_killed_actor_ctrl_c_killed_driver_then_resume(ray_cluster, tmp_path, mo
     victim.kill()
     _wait_for_round(lambda: run_dir, 3)
     assert not psutil.pid_exists(victim.pid) or psutil.Process(victim.pid).status() == psutil.STATUS_ZOMBIE
-    driver.send_signal(signal.SIGINT)
+    driver.send_signal(signal.SIGTERM)
     _, stderr = driver.communicate(timeout=60)
     assert driver.returncode == 130, stderr[-2000:]
     assert f"RESUME={run_dir.name}" in stderr
@@ -170,11 +174,11 @@ def test_killed_actor_ctrl_c_killed_driver_then_resume(ray_cluster, tmp_path, mo
     deadline = time.monotonic() + 30
     while {p.pid for p in _chain_actor_processes()} - before and time.monotonic() < deadline:
         time.sleep(0.2)
-    assert not {p.pid for p in _chain_actor_processes()} - before, "chain actors outlived Ctrl-C"
+    assert not {p.pid for p in _chain_actor_processes()} - before, "chain actors outlived SIGTERM"
     _, run = _mlflow_run(tmp_path, run_dir.name)
     assert run.info.status == "KILLED"
     stopped_at = _checkpoint_round(run_dir)
-    assert 3 <= stopped_at < ROUNDS - 1, f"Ctrl-C took effect only after round {stopped_at}"
+    assert 3 <= stopped_at < ROUNDS - 1, f"SIGTERM took effect only after round {stopped_at}"
 
     driver = _start_driver(tmp_path, "power14_slow", "--resume", run_dir.name, "--no-progress")
     try:
@@ -197,22 +201,6 @@ def test_killed_actor_ctrl_c_killed_driver_then_resume(ray_cluster, tmp_path, mo
     steps = [m.step for m in client.get_metric_history(run.info.run_id, "tau")]
     assert sorted(steps) == list(range(1, ROUNDS + 1))  # every round once, none twice
     assert_same_run(_result_from(run_dir, summary), reference)
-
-
-def test_sigterm_ends_a_run_like_ctrl_c(ray_cluster, tmp_path):
-    """`kill`, `timeout` or a stopped RayJob send SIGTERM: the driver stops as on Ctrl-C, exit 130
-    naming RESUME=<run_id>, the MLflow run KILLED, a completed round's checkpoint left behind (that
-    resuming one works is the test above's). In-process executor: cheap on a warm compilation cache."""
-    root = tmp_path / "runs" / "power14_slow"
-    driver = _start_driver(tmp_path, "power14", *FAULT, "task=power14_slow", "executor=local")
-    run_dir = _wait_for_round(lambda: _only_run_dir(root), 1)
-    driver.send_signal(signal.SIGTERM)
-    _, stderr = driver.communicate(timeout=60)
-    assert driver.returncode == 130, stderr[-2000:]
-    assert f"RESUME={run_dir.name}" in stderr
-    _, run = _mlflow_run(tmp_path, run_dir.name)
-    assert run.info.status == "KILLED"
-    assert 1 <= _checkpoint_round(run_dir) < ROUNDS and not (run_dir / "summary.json").exists()
 
 
 def test_resume_refuses_what_would_change_the_result(project, reference):
