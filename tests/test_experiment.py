@@ -214,14 +214,13 @@ def test_ctrl_c_during_an_mlflow_write_waits_for_the_write(tmp_path):
 
 
 _OPEN_AT_ONCE = """
-import sys, time
+import sys
 import mlflow.tracking  # imported before the common start, so the four opens do meet
 from pipeline.tracking import open_client
-uri, start_at = sys.argv[1], float(sys.argv[2])
-while time.time() < start_at:
-    time.sleep(0.002)
-client = open_client(uri)
-client.create_experiment(sys.argv[3])
+print("ready", flush=True)
+sys.stdin.readline()  # the common start: the parent's "go", once all four are ready
+client = open_client(sys.argv[1])
+client.create_experiment(sys.argv[2])
 """
 
 
@@ -230,13 +229,16 @@ def test_first_opens_of_a_fresh_sqlite_store_at_once_leave_it_usable(tmp_path):
     4 of 4 simultaneous first opens failed and left the database half-migrated for good."""
     import subprocess
     import sys
-    import time
 
     uri = f"sqlite:///{tmp_path / 'mlflow.db'}"
-    start_at = str(time.time() + 12.0)  # after all four have imported MLflow
-    procs = [subprocess.Popen([sys.executable, "-c", _OPEN_AT_ONCE, uri, start_at, f"e{i}"],
-                              stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    procs = [subprocess.Popen([sys.executable, "-c", _OPEN_AT_ONCE, uri, f"e{i}"],
+                              stdin=subprocess.PIPE, stdout=subprocess.PIPE,
+                              stderr=subprocess.STDOUT, text=True)
              for i in range(4)]
+    assert [p.stdout.readline().strip() for p in procs] == ["ready"] * 4
+    for p in procs:  # as close to one instant as four pipe writes get
+        p.stdin.write("go\n")
+        p.stdin.flush()
     outputs = [p.communicate(timeout=120)[0] for p in procs]
     assert [p.returncode for p in procs] == [0] * 4, "\n".join(o[-2000:] for o in outputs)
     names = {e.name for e in MlflowClient(tracking_uri=uri).search_experiments()}
