@@ -33,7 +33,8 @@ from envs.weights import resolve_theta0
 
 TASKS = {"drone_static": (5, 0), "drone_dynamic": (3, 2)}  # name: (trees, moving trees)
 FAST_RENDER = RenderConfig(width=32, height=32, march_steps=48, shadow_steps=16, sharpness=100.0,
-                           max_dist=50.0, scene_top=SCENE_TOP, hard_min_march=True)
+                           max_dist=50.0, scene_top=SCENE_TOP, hard_min_march=True,
+                           hard_min_shadow=True)
 START = (-10.0, 0.0, 1.0, 0.0)         # [x, y, z, yaw] (m, rad)
 GOAL = (0.0, 0.0, 1.0)
 TREE_LO, TREE_HI, TREE_B = (-8.0, -4.0), (-1.0, 4.0), 50.0
@@ -224,6 +225,7 @@ def make_drone_task(name: str, theta0: Any = "pretrained", **overrides) -> Task:
             "image_channels": "depth / max_dist (0 = no hit), r, g, b in [0, 1]",
             "max_dist_m": r.max_dist, "march_steps": r.march_steps,
             "shadow_steps": r.shadow_steps, "render_sharpness": r.sharpness,
+            "hard_min_march": r.hard_min_march, "hard_min_shadow": r.hard_min_shadow,
             "light_dir": list(LIGHT), "fov_deg": 90.0,
             "policy_extra_inputs": ["x", "y", "z", "cos yaw", "sin yaw"],
             "action": "(v m/s, yaw rate rad/s) = 2 tanh(network output)",
