@@ -33,8 +33,9 @@ from test_ray_executor import assert_same_run  # noqa: E402
 ROOT = Path(__file__).resolve().parent.parent
 PLUGIN = ROOT / "tests" / "plugins" / "fault_tasks.py"
 ROUNDS = 6
-# two chains per actor: the kernels of test_ray_executor's 4-chain layout on 2 CPUs, compiled once
-FAULT = [f"rounds={ROUNDS}", "steps_per_round=3", "quench_rounds=2", "chains=4", "ray.chains_per_actor=2",
+# 4 chains in one actor per population: the kernel of test_ray_executor's 4-chain layout and of
+# the sweep's and study's cells (an in-process executor with the actors' XLA flags), compiled once
+FAULT = [f"rounds={ROUNDS}", "steps_per_round=3", "quench_rounds=2", "chains=4", "ray.chains_per_actor=4",
          "evaluation.test_set_size=64", "output.progress=false", "output.export_bundle=false"]
 
 
@@ -104,8 +105,7 @@ def _mlflow_run(project: Path, run_id: str):
 def test_simulator_error_in_actor_ends_the_run(ray_cluster, project):
     from pipeline.ray_executor import ChainActorError
 
-    config = _config("power14_raising", "executor=ray", "ray.chains_per_actor=4",  # 2 actors
-                     "tracking.enabled=false")
+    config = _config("power14_raising", "executor=ray", "tracking.enabled=false")
     start = time.monotonic()
     with pytest.raises(ChainActorError, match=r"task power14_raising: .*FloatingPointError: power "
                                               r"flow diverged"):

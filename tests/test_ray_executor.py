@@ -73,8 +73,10 @@ def assert_same_run(got, want):
 
 
 @pytest.mark.parametrize("chains,chains_per_actor,blocks", [
-    (4, "auto", 2),  # 2 CPUs: blocks [0, 2) + [2, 4) per population (uneven blocks: chain_blocks)
-    (2, 1, 2),       # the design card's one chain per actor
+    # one actor per population: the kernel of test_faults' runs and of the sweep's cells (an
+    # in-process executor with the actors' XLA flags), compiled once for the suite
+    (4, 4, 1),
+    (2, 1, 2),  # the design card's one chain per actor: blocks gathered by their bounds
 ])
 def test_ray_matches_local(ray_cluster, local_runs, chains, chains_per_actor, blocks):
     config = load_config("power14", SMALL + [f"chains={chains}", "executor=ray",
