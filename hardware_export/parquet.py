@@ -126,7 +126,8 @@ def write_failure_set(path: str | Path, phis: np.ndarray, costs: np.ndarray,
                       provenance: Mapping[str, Any],
                       arrays: Mapping[str, ArrayColumn] | None = None) -> Path:
     """One row per failure: chain, phi (flat and per block), cost J, log-density (NaN where the
-    method samples no failures), is_failure, and optional per-row `arrays` (e.g. simulated trajectories) with their shapes and units."""
+    method samples no failures), is_failure, and optional per-row `arrays` (e.g. simulated
+    trajectories) with their shapes and units."""
     phis = np.asarray(phis, np.float32)
     n = phis.shape[0]
     costs = np.asarray(costs, np.float32).reshape(n)
