@@ -318,9 +318,10 @@ def run_experiment(config: ExperimentConfig, run_id: str | None = None, console=
         final_theta = state.thetas[best]
         # the last round evaluated this very policy on these failures; a resumed run whose rounds
         # were all done before the interruption evaluates them here
-        failure_costs = (last_failure_costs if last_failure_costs is not None
-                         else evaluator.failure_costs(final_theta, state.phis))
-        check_finite(task.name, "predicted-failure cost", failure_costs, config.rounds)
+        failure_costs = last_failure_costs  # checked in evaluate()
+        if failure_costs is None:
+            failure_costs = evaluator.failure_costs(final_theta, state.phis)
+            check_finite(task.name, "predicted-failure cost", failure_costs, config.rounds)
         wall = previous_seconds + time.perf_counter() - wall_start  # the run, not its views
         from pipeline.views import has_camera, write_run_views
 
