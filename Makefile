@@ -33,7 +33,7 @@ help:
 	@echo "make study-report STUDY=<id>    rebuild a study's figures and tables from MLflow"
 	@echo "make export RUN=<run_id>        the hardware bundle bundles/<task>/<run_id>/ of a finished run"
 	@echo "make robotarium-analyze BUNDLE=bundles/search3v5/<run_id> POSES=poses_repaired_scenario0.npy   measured vs predicted"
-	@echo "make pretrain TASK=highway      train a vision task's theta0 into envs/weights/<task>.npz (ARGS='--quick')"
+	@echo "make pretrain TASK=highway      train a vision task's theta0 into envs/weights/<task>.npz (ARGS='--quick --out x.npz': a smoke run)"
 	@echo "make pretrain TASK=highway CHECK=1  retrain into a temporary file and compare with the shipped one"
 	@echo "make render TASK=highway        docs/images/<task>.png: what the policy sees (SEED=0)"
 	@echo "make bench                      benchmarks (power flow throughput, end-to-end run)"

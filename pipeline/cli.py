@@ -12,7 +12,16 @@ import signal
 import sys
 import threading
 
-from pipeline.config import EXECUTOR_NAMES, METHOD_NAMES, ConfigError, load_config
+from pipeline.config import EXECUTOR_NAMES, METHOD_NAMES, ConfigError, check_seed, load_config
+
+
+def seed_argument(text: str) -> int:
+    """argparse type of --seed for pretrain and render: the experiments' rule (check_seed)."""
+    try:
+        return check_seed(int(text))
+    except (ValueError, ConfigError) as err:
+        raise argparse.ArgumentTypeError(str(err) if isinstance(err, ConfigError) else
+                                         f"seed must be an integer in [0, 2**32 - 1], got {text!r}")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -73,8 +82,10 @@ def build_parser() -> argparse.ArgumentParser:
     pretrain = sub.add_parser("pretrain", help="train a vision task's initial policy theta0 into "
                                                 "envs/weights/<task>.npz (envs/<family>/pretrain.py)")
     pretrain.add_argument("task", help="a vision task, e.g. highway")
-    pretrain.add_argument("--seed", type=int, default=0, help="training seed (default 0)")
-    pretrain.add_argument("--quick", action="store_true", help="a tiny run (seconds), for checks")
+    pretrain.add_argument("--seed", type=seed_argument, default=0, help="training seed (default 0)")
+    pretrain.add_argument("--quick", action="store_true",
+                          help="a tiny run (seconds), for checks: needs --out or --check, so that "
+                               "the shipped weights stay")
     pretrain.add_argument("--out", help="weights file (default: envs/weights/<task>.npz)")
     pretrain.add_argument("--no-tracking", action="store_true", help="do not log to MLflow")
     pretrain.add_argument("--check", action="store_true",
@@ -83,7 +94,8 @@ def build_parser() -> argparse.ArgumentParser:
     render = sub.add_parser("render", help="a PNG of what a vision task's policy sees (theta0, "
                                             "one prior sample of phi)")
     render.add_argument("task", help="a vision task, e.g. highway")
-    render.add_argument("--seed", type=int, default=0, help="seed of the phi sample (default 0)")
+    render.add_argument("--seed", type=seed_argument, default=0,
+                        help="seed of the phi sample (default 0)")
     render.add_argument("--out", help="PNG path (default: docs/images/<task>.png)")
     render.add_argument("--columns", type=int, default=6, help="frames shown (default 6)")
     return parser
@@ -92,10 +104,20 @@ def build_parser() -> argparse.ArgumentParser:
 def _pretrain(args) -> int:
     from pathlib import Path
 
-    from envs.registry import UnknownTaskError
+    from envs.registry import UnknownTaskError, pretrainer
     from envs.weights import weights_path
     from pipeline.pretrain import run_pretrain
 
+    try:
+        pretrainer(args.task)
+    except UnknownTaskError as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    if args.quick and not args.out and not args.check:
+        print(f"error: --quick trains a throw-away policy for checks; give --out PATH (or --check): "
+              f"without either it would replace the shipped {weights_path(args.task)}",
+              file=sys.stderr)
+        return 2
     check = weights_path(args.task) if args.check else None
     if check is not None and not check.is_file():
         print(f"error: --check: task {args.task!r} ships no weights file ({check})", file=sys.stderr)

@@ -165,8 +165,7 @@ class ExperimentConfig:
         if self.executor not in EXECUTOR_NAMES:
             raise ConfigError(f"executor must be one of {', '.join(EXECUTOR_NAMES)}; "
                               f"got {self.executor!r}")
-        if not 0 <= self.seed < 2**32:  # PRNGKey keeps 32 bits: seed 2**32 would be seed 0
-            raise ConfigError(f"seed must be in [0, 2**32 - 1], got {self.seed}")
+        check_seed(self.seed)
         for name in ("rounds", "steps_per_round", "chains"):
             _positive(name, getattr(self, name))
         if self.quench_rounds < 0:
@@ -197,6 +196,14 @@ class ExperimentConfig:
 
         walk("", self.to_dict())
         return out
+
+
+def check_seed(seed: int, name: str = "seed") -> int:
+    """`seed` if it is an integer in [0, 2**32 - 1], else a ConfigError naming `name`.
+    PRNGKey keeps 32 bits, so seed 2**32 would silently be seed 0 again."""
+    if isinstance(seed, bool) or not isinstance(seed, int) or not 0 <= seed < 2**32:
+        raise ConfigError(f"{name} must be an integer in [0, 2**32 - 1], got {seed!r}")
+    return seed
 
 
 def _positive(name: str, value, allow_inf: bool = False) -> None:

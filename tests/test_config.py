@@ -44,7 +44,7 @@ def test_overrides_and_types():
     (["repair.step_size=inf"], "repair.step_size must be > 0, finite"),
     (["tempering_alpha=.inf"], "tempering_alpha must be > 0, finite"),
     (["l2c.perturbation_stddev=inf"], "l2c.perturbation_stddev must be > 0, finite"),
-    (["seed=4294967296"], "seed must be in [0, 2**32 - 1]"),
+    (["seed=4294967296"], "seed must be an integer in [0, 2**32 - 1]"),
     (["task=power57"], "task 'power57' has its own settings in power57.yaml"),
 ])
 def test_bad_values_name_the_field(override, fragment):

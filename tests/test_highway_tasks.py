@@ -166,7 +166,8 @@ def test_theta0_files(tmp_path, monkeypatch):
 
 def test_make_pretrain_check_compares_with_the_shipped_file(tmp_path, monkeypatch, capsys):
     """`make pretrain CHECK=1`: retrains into a temporary file, leaves the shipped file alone and
-    reports whether theta is reproduced bit for bit (quick highway_car: deterministic on CPU)."""
+    reports whether theta is reproduced bit for bit (quick highway_car: deterministic on CPU).
+    A quick run without --out or --check is refused: it would replace the shipped weights."""
     from pipeline.cli import main
     from pipeline.pretrain import compare_theta0
     monkeypatch.setattr(weights, "WEIGHTS_DIR", tmp_path)
@@ -174,7 +175,9 @@ def test_make_pretrain_check_compares_with_the_shipped_file(tmp_path, monkeypatc
     args = ["pretrain", "highway_car", "--quick", "--no-tracking"]
     assert main(args + ["--check"]) == 2                      # nothing shipped to compare with
     assert "ships no weights file" in capsys.readouterr().err and not shipped.exists()
-    assert main(args) == 0 and shipped.is_file()
+    assert main(args) == 2                                    # --quick never replaces the shipped file
+    assert "--quick trains a throw-away policy" in capsys.readouterr().err and not shipped.exists()
+    assert main(args + ["--out", str(shipped)]) == 0 and shipped.is_file()
     before = shipped.read_bytes()
     assert main(args + ["--check"]) == 0
     out = capsys.readouterr().out

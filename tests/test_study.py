@@ -38,7 +38,7 @@ def test_study_plan_profiles_and_validation(tmp_path):
     with pytest.raises(ConfigError, match="quench_rounds must be between 0 and rounds=5 for method r1"):
         load_study_plan("p", path=bad)
     bad.write_text("tasks: [power14]\nmethods: [r1]\nseeds: [0, -1]\nprofiles: {p: {}}\n")
-    with pytest.raises(ConfigError, match="seed must be in"):
+    with pytest.raises(ConfigError, match="seed must be an integer in"):
         load_study_plan("p", path=bad)
     bad.write_text("tasks: [power14]\nmethods: [r1]\nseeds: [0]\nprofile: {}\nprofiles: {p: {}}\n")
     with pytest.raises(ConfigError, match="unknown key.*profile"):

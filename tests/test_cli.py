@@ -1,0 +1,16 @@
+"""Command-line arguments outside a run's config: pretrain's and render's options."""
+
+import pytest
+
+from pipeline.cli import main
+
+
+@pytest.mark.parametrize("command", ["pretrain", "render"])
+@pytest.mark.parametrize("seed", ["-1", "4294967296", "1.5"])
+def test_pretrain_and_render_refuse_the_seeds_experiments_refuse(command, seed, capsys):
+    """--seed of pretrain and render follows the experiments' rule: PRNGKey keeps 32 bits, so
+    2**32 would silently be seed 0 (and the render's default output is a committed docs image)."""
+    with pytest.raises(SystemExit) as stop:
+        main([command, "highway", "--seed", seed])
+    assert stop.value.code == 2
+    assert "seed must be an integer in [0, 2**32 - 1]" in capsys.readouterr().err
