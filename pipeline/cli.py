@@ -191,6 +191,10 @@ def _study(args) -> int:
     if args.command == "study-report":
         from pipeline.study_report import write_report
 
+        if args.runtime_trials < 0:
+            print(f"error: --runtime-trials must be >= 0 (0: skip the runtime table); got "
+                  f"{args.runtime_trials}", file=sys.stderr)
+            return 2
         folder = study_dir(args.study_id)
         if not (folder / "study.json").exists():
             print(f"error: no study {args.study_id!r}: {folder / 'study.json'} does not exist",

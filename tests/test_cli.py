@@ -1,4 +1,4 @@
-"""Command-line arguments outside a run's config: pretrain's and render's options."""
+"""Command-line options outside a run's config: pretrain's, render's and study-report's."""
 
 import pytest
 
@@ -14,3 +14,8 @@ def test_pretrain_and_render_refuse_the_seeds_experiments_refuse(command, seed, 
         main([command, "highway", "--seed", seed])
     assert stop.value.code == 2
     assert "seed must be an integer in [0, 2**32 - 1]" in capsys.readouterr().err
+
+
+def test_study_report_refuses_a_negative_runtime_trial_count(capsys):
+    assert main(["study-report", "any-study", "--runtime-trials", "-1"]) == 2
+    assert "--runtime-trials must be >= 0" in capsys.readouterr().err
