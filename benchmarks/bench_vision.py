@@ -116,8 +116,9 @@ def main() -> int:
               + (f"  throughput {tp:.4f} s/rollout" if tp else "")
               + (f"  (paper GPU {gpu[0]} / {gpu[1]} s)" if gpu else "")
               + f"  compile {r['compile_forward_s']:.0f} / {r['compile_with_ad_s']:.0f} s", flush=True)
-    write_results(OUT, {"benchmark": "vision_rollouts", "statistic": f"median of {args.repeats}",
-                        "load_average_at_start": load, "results": results})
+        # after every task, so that a run stopped part-way keeps the rows it has measured
+        write_results(OUT, {"benchmark": "vision_rollouts", "statistic": f"median of {args.repeats}",
+                            "load_average_at_start": load, "results": results})
     return 0
 
 
