@@ -167,10 +167,14 @@ def _readme(ctx: BundleContext, manifest: dict[str, Any], target: Target | None)
                            f"{m.get('p99_cost', float('nan')):.4f} |")
     metrics_text = "\n".join(metrics)
     section = target.readme(ctx) if target is not None else ""
+    code = (f"the run's code at commit {manifest['run_git']}" if manifest.get("run_git") else
+            "the run's code commit unrecorded")
+    if manifest.get("run_git") != manifest["git"]:
+        code += f", bundle written at commit {manifest['git']}"
     return f"""# RADIUM bundle: {s['task']} run {s['run_id']}
 
-Made by `python -m pipeline export {s['run_id']}` from `runs/{s['task']}/{s['run_id']}/`
-(method {s['method']}, seed {s['seed']}, project commit {manifest['git']}).
+Written from `runs/{s['task']}/{s['run_id']}/` (at the end of the run, or again by `python -m
+pipeline export {s['run_id']}`): method {s['method']}, seed {s['seed']}, {code}.
 {ctx.task.description}
 
 ## Test metrics (simulation, {s['config']['evaluation']['test_set_size']} test scenarios)

@@ -66,7 +66,10 @@ def test_round_trip_and_manifest(made):
     for f in m["files"]:
         assert f["sha256"] == sha256(folder / f["path"]) and f["bytes"] > 0 and f["meaning"]
     assert not [p for p in folder.parent.iterdir() if p.name.startswith(".")]  # no partial folder
-    assert run_dir.name in (folder / "README.md").read_text()
+    readme = (folder / "README.md").read_text()
+    assert run_dir.name in readme and m["run_git"] == summary["git"]
+    # the lab reads which code made the policy: the run's commit, not only the exporter's
+    assert f"the run's code at commit {summary['git']}" in " ".join(readme.split())
 
     # the simulated outcome per scenario, with shapes and units in the schema metadata
     arrays, n = b.failures["arrays"], m["scenarios"]
