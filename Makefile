@@ -19,7 +19,7 @@ BUNDLE ?=
 POSES ?=
 
 .PHONY: setup test experiment sweep study study-report bench mlflow-ui clean help
-.PHONY: export robotarium-analyze pretrain render
+.PHONY: export robotarium-analyze pretrain render docs-images
 
 help:
 	@echo "make setup                      one virtual environment (.venv) with pinned dependencies"
@@ -35,7 +35,8 @@ help:
 	@echo "make robotarium-analyze BUNDLE=bundles/search3v5/<run_id> POSES=poses_repaired_scenario0.npy   measured vs predicted"
 	@echo "make pretrain TASK=highway      train a vision task's theta0 into envs/weights/<task>.npz (ARGS='--quick --out x.npz': a smoke run)"
 	@echo "make pretrain TASK=highway CHECK=1  retrain into a temporary file and compare with the shipped one"
-	@echo "make render TASK=highway        docs/images/<task>.png: what the policy sees (SEED=0)"
+	@echo "make render TASK=highway        renders/<task>-seed<S>.png: what the policy sees (SEED=0)"
+	@echo "make docs-images                docs/images/<task>.png of every vision task (seed 0), as the docs show them"
 	@echo "make bench                      benchmarks (power flow throughput, end-to-end run)"
 	@echo "make mlflow-ui                  the MLflow dashboard on http://127.0.0.1:$(MLFLOW_PORT)"
 
@@ -76,6 +77,10 @@ pretrain: setup
 
 render: setup
 	$(PY) -m pipeline render $(TASK) $(if $(SEED),--seed $(SEED)) $(ARGS)
+
+docs-images: setup
+	for t in $$($(PY) -c "from envs.registry import VISION_TASKS; print(*VISION_TASKS)"); do \
+		$(PY) -m pipeline render $$t --out docs/images/$$t.png || exit 1; done
 
 robotarium-analyze: setup
 	@test -n "$(BUNDLE)" -a -n "$(POSES)" || { echo "usage: make robotarium-analyze BUNDLE=<bundle folder> POSES=<poses .npy>"; exit 2; }

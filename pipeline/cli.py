@@ -96,7 +96,8 @@ def build_parser() -> argparse.ArgumentParser:
     render.add_argument("task", help="a vision task, e.g. highway")
     render.add_argument("--seed", type=seed_argument, default=0,
                         help="seed of the phi sample (default 0)")
-    render.add_argument("--out", help="PNG path (default: docs/images/<task>.png)")
+    render.add_argument("--out", help="PNG path (default: renders/<task>-seed<seed>.png; "
+                                      "`make docs-images` writes docs/images/)")
     render.add_argument("--columns", type=int, default=6, help="frames shown (default 6)")
     return parser
 
@@ -152,7 +153,9 @@ def _render(args) -> int:
         print(f"error: --columns must be at least 1; got {args.columns}", file=sys.stderr)
         return 2
     configure_jax()
-    out = Path(args.out) if args.out else project_dir() / "docs" / "images" / f"{args.task}.png"
+    # renders/ is ignored by git: exploring seeds never overwrites the committed docs/images/
+    out = (Path(args.out) if args.out else
+           project_dir() / "renders" / f"{args.task}-seed{args.seed}.png")
     try:
         view = render_task_view(args.task, out, seed=args.seed, columns=args.columns)
     except (UnknownTaskError, NotAVisionTaskError) as err:

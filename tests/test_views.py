@@ -69,6 +69,15 @@ def test_render_cli_writes_png(toy, tmp_path, capsys):
     assert "no camera" in capsys.readouterr().err and not (tmp_path / "x.png").exists()
 
 
+def test_render_cli_default_is_outside_the_committed_docs(toy, isolated_project, capsys):
+    """Without --out the sheet goes to renders/<task>-seed<s>.png (ignored by git), so trying
+    seeds never overwrites docs/images/ (`make docs-images` writes those)."""
+    assert main(["render", "camera_toy", "--seed", "3", "--columns", "2"]) == 0
+    made = isolated_project / "renders" / "camera_toy-seed3.png"
+    assert made.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and str(made) in capsys.readouterr().out
+    assert not (isolated_project / "docs").exists()
+
+
 def test_experiment_logs_views(toy, isolated_project):
     from mlflow.tracking import MlflowClient
 
