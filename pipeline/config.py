@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import numbers
 import typing
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -201,7 +202,7 @@ class ExperimentConfig:
 def check_seed(seed: int, name: str = "seed") -> int:
     """`seed` if it is an integer in [0, 2**32 - 1], else a ConfigError naming `name`.
     PRNGKey keeps 32 bits, so seed 2**32 would silently be seed 0 again."""
-    if isinstance(seed, bool) or not isinstance(seed, int) or not 0 <= seed < 2**32:
+    if isinstance(seed, bool) or not isinstance(seed, numbers.Integral) or not 0 <= seed < 2**32:
         raise ConfigError(f"{name} must be an integer in [0, 2**32 - 1], got {seed!r}")
     return seed
 
