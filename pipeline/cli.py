@@ -18,10 +18,13 @@ from pipeline.config import EXECUTOR_NAMES, METHOD_NAMES, ConfigError, check_see
 def seed_argument(text: str) -> int:
     """argparse type of --seed for pretrain and render: the experiments' rule (check_seed)."""
     try:
-        return check_seed(int(text))
-    except (ValueError, ConfigError) as err:
-        raise argparse.ArgumentTypeError(str(err) if isinstance(err, ConfigError) else
-                                         f"seed must be an integer in [0, 2**32 - 1], got {text!r}")
+        value = int(text)
+    except ValueError:
+        value = text  # check_seed refuses it with the same message as a bad integer
+    try:
+        return check_seed(value)
+    except ConfigError as err:
+        raise argparse.ArgumentTypeError(str(err)) from None
 
 
 def build_parser() -> argparse.ArgumentParser:
