@@ -4,7 +4,8 @@ simulator that raises.
 The slow and raising tasks (tests/plugins/fault_tasks.py) are power14 with a slow evaluation or a
 simulator that raises, loaded in the driver and in every actor through $RADIUM_TASK_MODULES;
 power14_slow computes exactly what power14 does, so every disturbed run is compared with an
-undisturbed power14 run of the same config and seed (tolerances as in test_ray_executor: XLA may vectorise a block differently).
+undisturbed power14 run of the same config and seed (tolerances as in test_ray_executor: XLA may
+vectorise a block differently).
 """
 
 from __future__ import annotations

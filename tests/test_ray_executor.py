@@ -77,6 +77,9 @@ def assert_same_run(got, want):
     # in-process executor with the actors' XLA flags), compiled once for the suite
     (4, 4, 1),
     (2, 1, 2),  # the design card's one chain per actor: blocks gathered by their bounds
+    # the default layout end to end: on the 2-CPU test cluster it is one chain per actor too, so
+    # it costs a run but no compile (the kernel is the case above's)
+    (2, "auto", 2),
 ])
 def test_ray_matches_local(ray_cluster, local_runs, chains, chains_per_actor, blocks):
     config = load_config("power14", SMALL + [f"chains={chains}", "executor=ray",
