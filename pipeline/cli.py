@@ -126,13 +126,9 @@ def _pretrain(args) -> int:
     if check is not None and not check.is_file():
         print(f"error: --check: task {args.task!r} ships no weights file ({check})", file=sys.stderr)
         return 2
-    try:
-        info = run_pretrain(args.task, seed=args.seed, quick=args.quick,
-                            out=Path(args.out) if args.out else None,
-                            tracking=not args.no_tracking, check=check)
-    except UnknownTaskError as err:
-        print(f"error: {err}", file=sys.stderr)
-        return 2
+    info = run_pretrain(args.task, seed=args.seed, quick=args.quick,
+                        out=Path(args.out) if args.out else None,
+                        tracking=not args.no_tracking, check=check)
     shown = {k: v for k, v in info.items() if not isinstance(v, (list, dict))}
     print("\n".join(f"{k}: {v}" for k, v in sorted(shown.items())))
     if check is None:
