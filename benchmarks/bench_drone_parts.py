@@ -1,12 +1,13 @@
 """Where a drone rollout's forward time goes: the renders, their soft shadows, the CNN, the rest.
 
-Why: drone_static's forward pass sits at issue 5's goal (0.195 s, half the paper's GPU 0.39 s),
-about 10 % over it in bench_vision; this splits one rollout J(theta0, phi) into the 70 renders along its own trajectory
-(with and without the shadow march) and the 70 CNN calls on its own images, in one process with
-bench_vision's threading, interleaved medians; and the renders with shorter shadow marches (which
-would change the images, so theta0 too), with how far their RGB moves. Run:
+Why: drone_static's forward pass sat about 10 % over issue 5's goal (0.195 s, half the paper's
+GPU 0.39 s) with 16 shadow steps, which led to the drones' 8. This splits one rollout
+J(theta0, phi) into the 70 renders along its own trajectory (with and without the shadow march)
+and the 70 CNN calls on its own images, in one process with bench_vision's threading,
+interleaved medians; and the renders with other shadow-step budgets (which would change the
+images, so theta0 too), with how far their RGB moves. Run:
 .venv/bin/python benchmarks/bench_drone_parts.py [--tasks drone_static,drone_dynamic] [--repeats 9]
-[--shadow-steps 12,8]  ->  benchmarks/results/drone_parts.json
+[--shadow-steps 16,4]  ->  benchmarks/results/drone_parts.json
 """
 
 from __future__ import annotations
@@ -56,7 +57,7 @@ def measure(name: str, repeats: int, shadow_steps: list[int]) -> dict:
 
     render_f, render_plain_f = renders(cfg), renders(with_shadow_steps(0))
     _, (images, extras) = render_f(states, trees)
-    # shorter shadow marches (each would change the images, hence theta0): their time and how far
+    # other shadow budgets (each would change the images, hence theta0): their time and how far
     # their RGB moves from the task's own along this trajectory
     alternatives = {k: renders(with_shadow_steps(k)) for k in shadow_steps}
     rgb_change = {k: float(jnp.max(jnp.abs(f(states, trees)[1][0][..., 1:] - images[..., 1:])))
@@ -67,12 +68,17 @@ def measure(name: str, repeats: int, shadow_steps: list[int]) -> dict:
 
     cnn_f = jax.jit(lambda ims, ex: jax.lax.scan(cnn_step, 0.0, (ims, ex))[0])
     cost_f = jax.jit(task.cost)
+    # the whole rollout J with each other budget, same theta and phi: what the budget saves in J
+    cost_alternatives = {k: jax.jit(drone.make_drone_task(name, render=with_shadow_steps(k).render).cost)
+                         for k in shadow_steps}
     ms = interleaved_medians({
         "cost_forward": lambda: cost_f(theta, phi),
         "renders": lambda: render_f(states, trees),
         "renders_without_shadows": lambda: render_plain_f(states, trees),
         "cnn": lambda: cnn_f(images, extras),
         **{f"renders_with_{k}_shadow_steps": (lambda f=f: f(states, trees)) for k, f in alternatives.items()},
+        **{f"cost_forward_with_{k}_shadow_steps": (lambda f=f: f(theta, phi))
+           for k, f in cost_alternatives.items()},
     }, repeats)
     ms["rest"] = ms["cost_forward"] - ms["renders"] - ms["cnn"]
     return {"steps": cfg.horizon, "trees": n_trees, "shadow_steps": cfg.render.shadow_steps, "ms": ms,
@@ -84,7 +90,7 @@ def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--tasks", default="drone_static,drone_dynamic")
     parser.add_argument("--repeats", type=int, default=9)
-    parser.add_argument("--shadow-steps", default="12,8", help="shorter shadow marches to time as well")
+    parser.add_argument("--shadow-steps", default="16,4", help="other shadow-step budgets to time as well")
     args = parser.parse_args()
     from bench_vision import write_results
     from pipeline.runtime import configure_jax
