@@ -32,9 +32,10 @@ from envs.task import Task, blocks_from_sizes, per_policy_cost_grid, shared_poli
 from envs.weights import resolve_theta0
 
 TASKS = {"drone_static": (5, 0), "drone_dynamic": (3, 2)}  # name: (trees, moving trees)
-# 8 shadow steps, not 16: a shadow ray leaves the 2.05 m scene slab within a few steps of up to
-# 2 m, and the shorter march took drone_static's 70 renders from 149 to 116 ms of a 224 ms
-# rollout (benchmarks/bench_drone_parts.py, docs/vision.md), at most 0.17 of RGB change.
+# 8 shadow steps, not 16: over open ground a shadow ray's step (its distance to the scene) grows
+# with its height, so it leaves the 2.05 m scene slab in about 6. Side by side, 8 steps took
+# 0.95x (drone_static) and 0.94x (drone_dynamic) of J's forward time with 16, and moved the RGB
+# by at most 0.20 along one trajectory (benchmarks/bench_drone_parts.py, docs/vision.md).
 FAST_RENDER = RenderConfig(width=32, height=32, march_steps=48, shadow_steps=8, sharpness=100.0,
                            max_dist=50.0, scene_top=SCENE_TOP, hard_min_march=True,
                            hard_min_shadow=True)
