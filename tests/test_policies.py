@@ -87,6 +87,45 @@ def test_conv_transpose_gradient_by_hand_equals_xlas(stride, shape):
                                 lambda a, b: _conv_transpose_by_xla(a, b, stride), x, w, probe)
 
 
+@pytest.mark.parametrize("stride,shape,kernel", [(1, (4, 5, 3), 3), (2, (3, 3, 2), 7), (2, (5, 4, 2), 4),
+                                                 (3, (4, 3, 2), 5)])
+def test_conv_transpose_by_matmul_equals_xlas(stride, shape, kernel):
+    """The matmul-and-placement forward of a transposed conv against XLA's, values and gradients
+    (the hand-written reverse pass is shared), odd and even kernels, strides 1-3, non-square."""
+    x = jax.random.normal(jax.random.PRNGKey(11), shape)
+    w = jax.random.normal(jax.random.PRNGKey(12), (kernel, kernel, shape[2], 4))
+    by_xla, by_matmul = (lambda a, b, f=f: conv_transpose2d(a, b, jnp.zeros(4), stride, 1, f)
+                         for f in ("xla", "matmul"))
+    np.testing.assert_allclose(by_matmul(x, w), by_xla(x, w), rtol=1e-5, atol=1e-5)
+    probe = jax.random.normal(jax.random.PRNGKey(13), by_xla(x, w).shape)
+    grads = [jax.grad(lambda a, b, f=f: jnp.sum(f(a, b) * probe), argnums=(0, 1))(x, w)
+             for f in (by_xla, by_matmul)]
+    for a, b in zip(*grads):
+        np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-5)
+
+
+def test_unet_layer_impls_agree_and_are_validated():
+    """The U-Net with its per-layer conv choices is the same function, value and gradient, as
+    with the implementations of before 2026-12-22; unknown choices are errors naming the options."""
+    from envs.policies.nets import UNET_LAYER_IMPLS_BEFORE_2026_12_22
+
+    now, before = make_unet(), make_unet(layer_impls=UNET_LAYER_IMPLS_BEFORE_2026_12_22)
+    flat = now.init(jax.random.PRNGKey(3))
+    image = jax.random.uniform(jax.random.PRNGKey(4), (64, 64, 1))
+
+    def loss(net):
+        return lambda th, im: jnp.sum(net.apply(th, im)[0] ** 2) + jnp.sum(net.apply(th, im)[1])
+
+    for a, b in zip(jax.value_and_grad(loss(now), argnums=(0, 1))(flat, image),
+                    jax.value_and_grad(loss(before), argnums=(0, 1))(flat, image)):
+        for u, v in zip(jax.tree_util.tree_leaves(a), jax.tree_util.tree_leaves(b)):
+            np.testing.assert_allclose(u, v, rtol=2e-5, atol=1e-6)
+    with pytest.raises(ValueError, match="allowed"):
+        make_unet(layer_impls=dict(UNET_LAYER_IMPLS_BEFORE_2026_12_22, dec0="fft")).apply(flat, image)
+    with pytest.raises(ValueError, match="need"):
+        make_unet(layer_impls={"enc0": "xla"})
+
+
 def test_conv_transpose_size_rule_and_adjoint():
     # PyTorch: out = (in - 1) s + k + output_padding; conv_transpose is the adjoint of conv
     x = jax.random.normal(jax.random.PRNGKey(2), (3, 3, 2))

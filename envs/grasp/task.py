@@ -31,9 +31,10 @@ PHI_BLOCKS = (("object_x", 1, "m", "object centre x ~ N(0, 0.1^2)"),
               ("distractor_y", 1, "m", "distractor box y (x = -0.6) ~ N(-0.5, 0.5^2)"))
 
 
-def policy_network():
-    """The affordance U-Net: (64, 64, 1) depth / 2 m in, sigmoid mask (64, 64) + fingers (6,)."""
-    return make_unet((64, 64, 1))
+def policy_network(layer_impls: dict[str, str] | None = None):
+    """The affordance U-Net: (64, 64, 1) depth / 2 m in, sigmoid mask (64, 64) + fingers (6,).
+    layer_impls: how its convs run (envs.policies.nets.UNET_LAYER_IMPLS by default; benchmarks)."""
+    return make_unet((64, 64, 1), layer_impls=layer_impls)
 
 
 def predict(net, theta, depth):
@@ -41,9 +42,11 @@ def predict(net, theta, depth):
     return net.apply(theta, (depth / gs.DEPTH_MAX)[..., None])
 
 
-def make_grasp_task(name: str, render: RenderConfig | None = None, theta0="pretrained") -> Task:
+def make_grasp_task(name: str, render: RenderConfig | None = None, theta0="pretrained",
+                    unet_layer_impls: dict[str, str] | None = None) -> Task:
     """The task `name` in KINDS. render: a RenderConfig (64 x 64: the U-Net's input size; fewer
-    march steps for cheap tests); theta0: "pretrained" (envs/weights/<name>.npz) or an array."""
+    march steps for cheap tests); theta0: "pretrained" (envs/weights/<name>.npz) or an array;
+    unet_layer_impls: the U-Net's conv implementations (default: the fastest measured here)."""
     if name not in KINDS:
         raise ValueError(f"unknown grasp task {name!r}; known: {', '.join(KINDS)}")
     kind = KINDS[name]
@@ -51,7 +54,7 @@ def make_grasp_task(name: str, render: RenderConfig | None = None, theta0="pretr
     if (cfg.width, cfg.height) != (64, 64):
         raise ValueError(f"{name}: the U-Net takes 64 x 64 images, render is "
                          f"{cfg.width} x {cfg.height}")
-    net = policy_network()
+    net = policy_network(unet_layer_impls)
     layout = net.layout
     theta0_np = resolve_theta0(name, theta0, layout.size)[0]
     theta0_j = jnp.asarray(theta0_np)

@@ -36,9 +36,16 @@ class Network:
         return self.layout.size
 
 
-def conv2d(x: Array, w: Array, b: Array, stride: int = 1) -> Array:
-    """x: (H, W, Cin), w: (k, k, Cin, Cout), b: (Cout,) -> VALID convolution (H', W', Cout)."""
-    return _conv_valid(x, w, stride) + b
+CONV_REVERSE = ("patches", "xla")
+CONV_TRANSPOSE_FORWARD = ("xla", "matmul")
+
+
+def conv2d(x: Array, w: Array, b: Array, stride: int = 1, reverse: str = "patches") -> Array:
+    """x: (H, W, Cin), w: (k, k, Cin, Cout), b: (Cout,) -> VALID convolution (H', W', Cout).
+    reverse: how the gradient runs, "patches" (a matrix product, fast inside a scan) or "xla"."""
+    if reverse not in CONV_REVERSE:
+        raise ValueError(f"conv2d reverse={reverse!r}: allowed {CONV_REVERSE}")
+    return (_conv_by_xla(x, w, stride) if reverse == "xla" else _conv_valid(x, w, stride)) + b
 
 
 def _conv_by_xla(x: Array, w: Array, stride: int) -> Array:
@@ -77,10 +84,14 @@ def _conv_valid_bwd(stride, residuals, cotangent):
 _conv_valid.defvjp(_conv_valid_fwd, _conv_valid_bwd)
 
 
-def conv_transpose2d(x: Array, w: Array, b: Array, stride: int, output_padding: int = 0) -> Array:
+def conv_transpose2d(x: Array, w: Array, b: Array, stride: int, output_padding: int = 0,
+                     forward: str = "xla") -> Array:
     """x: (H, W, Cin), w: (k, k, Cin, Cout) -> ((H-1) s + k + p, ..., Cout), PyTorch's size rule
-    (the `output_padding` rows and columns at the far edge get the bias only, as in PyTorch)."""
-    y = _conv_transpose_valid(x, w, stride)
+    (the `output_padding` rows and columns at the far edge get the bias only, as in PyTorch).
+    forward: "xla" (XLA's transposed convolution) or "matmul" (one matrix product + placement)."""
+    if forward not in CONV_TRANSPOSE_FORWARD:
+        raise ValueError(f"conv_transpose2d forward={forward!r}: allowed {CONV_TRANSPOSE_FORWARD}")
+    y = _conv_transpose_valid(x, w, stride, forward)
     if output_padding:
         y = jnp.pad(y, ((0, output_padding), (0, output_padding), (0, 0)))
     return y + b
@@ -90,21 +101,52 @@ def _conv_transpose_by_xla(x: Array, w: Array, stride: int) -> Array:
     return jax.lax.conv_transpose(x[None], w, (stride, stride), "VALID", dimension_numbers=_DIMS)[0]
 
 
-@functools.partial(jax.custom_vjp, nondiff_argnums=(2,))
-def _conv_transpose_valid(x: Array, w: Array, stride: int) -> Array:
-    """XLA's transposed convolution forward; its reverse pass by hand (a conv and a matmul).
+def _conv_transpose_by_matmul(x: Array, w: Array, stride: int) -> Array:
+    """The same transposed convolution as one (H W, Cin) @ (Cin, k k Cout) product, whose k*k tap
+    blocks are then added into place one output phase at a time: out[s a + r] = sum_q Y[a - q, s q + r].
+
+    Why: XLA:CPU runs a transposed convolution over the stride-dilated input, mostly on zeros; for
+    the U-Net's 3 x 3 -> 11 x 11 and 29 x 29 -> 63 x 63 layers this is 0.30x and 0.58x the time
+    (one core, docs/vision.md). It is slower than XLA's for the 12 x 12 x 64 -> 29 x 29 layer."""
+    k, cin, cout = w.shape[0], w.shape[2], w.shape[3]
+    h, wd = x.shape[0], x.shape[1]
+    taps = jnp.transpose(w[::-1, ::-1], (2, 0, 1, 3)).reshape(cin, k * k * cout)  # y[s i + d] += x[i] w[k-1-d]
+    y = (x.reshape(h * wd, cin) @ taps).reshape(h, wd, k, k, cout)
+    out_h, out_w = (h - 1) * stride + k, (wd - 1) * stride + k
+    rows_a, cols_b = -(-out_h // stride), -(-out_w // stride)  # rows and columns of one phase
+    phase_rows = []
+    for ri in range(stride):
+        phase_cols = []
+        for rj in range(stride):
+            acc = jnp.zeros((rows_a, cols_b, cout), y.dtype)
+            for qi in range(-(-(k - ri) // stride)):
+                for qj in range(-(-(k - rj) // stride)):
+                    acc = acc + jnp.pad(y[:, :, stride * qi + ri, stride * qj + rj],
+                                        ((qi, rows_a - h - qi), (qj, cols_b - wd - qj), (0, 0)))
+            phase_cols.append(acc)
+        phase_rows.append(jnp.stack(phase_cols, axis=2))  # (rows_a, cols_b, stride, Cout)
+    out = jnp.stack(phase_rows, axis=1)  # (rows_a, stride, cols_b, stride, Cout)
+    return out.reshape(rows_a * stride, cols_b * stride, cout)[:out_h, :out_w]
+
+
+_TRANSPOSE_FORWARDS = {"xla": _conv_transpose_by_xla, "matmul": _conv_transpose_by_matmul}
+
+
+@functools.partial(jax.custom_vjp, nondiff_argnums=(2, 3))
+def _conv_transpose_valid(x: Array, w: Array, stride: int, forward: str = "xla") -> Array:
+    """A transposed convolution forward (XLA's or one matmul); its reverse pass by hand (a conv and a matmul).
 
     Why: XLA:CPU differentiates a transposed convolution through slow dilated convolutions. The
     U-Net's 11 x 11 x 64 -> 29 x 29 x 32 decoder took 14-19 ms for its gradient that way and 8 ms
     this way (one loaded machine); the grasp tasks' value_and_grad runs 0.54-0.56x (docs/vision.md)."""
-    return _conv_transpose_by_xla(x, w, stride)
+    return _TRANSPOSE_FORWARDS[forward](x, w, stride)
 
 
-def _conv_transpose_valid_fwd(x, w, stride):
-    return _conv_transpose_by_xla(x, w, stride), (x, w)
+def _conv_transpose_valid_fwd(x, w, stride, forward):
+    return _TRANSPOSE_FORWARDS[forward](x, w, stride), (x, w)
 
 
-def _conv_transpose_valid_bwd(stride, residuals, cotangent):
+def _conv_transpose_valid_bwd(stride, forward, residuals, cotangent):
     """y[s i + d] += x[i] @ w[k-1-d]: dx is the strided conv of the cotangent with the flipped,
     in/out-swapped kernel; dw[k-1-d] = sum_i x[i]^T g[s i + d] over the cotangent's patches."""
     x, w = residuals
@@ -209,12 +251,27 @@ def make_cnn_policy(image_shape: tuple[int, int, int], convs: Sequence[tuple[int
                     "activation": activation})
 
 
+# Per layer of the U-Net: the encoders' reverse pass (CONV_REVERSE) and the decoders' forward
+# (CONV_TRANSPOSE_FORWARD), the faster of each on this CPU, one core, at the grasp tasks' 64 x 64
+# shapes (2026-12-22, docs/vision.md). The U-Net runs outside a scan, where XLA's own conv gradient
+# is fine for enc0 and enc1 (0.88x and 0.64x the patches); enc2 and dec1 keep the defaults.
+UNET_LAYER_IMPLS = {"enc0": "xla", "enc1": "xla", "enc2": "patches",
+                    "dec0": "matmul", "dec1": "xla", "dec2": "matmul"}
+UNET_LAYER_IMPLS_BEFORE_2026_12_22 = {"enc0": "patches", "enc1": "patches", "enc2": "patches",
+                                      "dec0": "xla", "dec1": "xla", "dec2": "xla"}
+
+
 def make_unet(image_shape: tuple[int, int, int] = (64, 64, 1), channels: int = 32, kernel: int = 7,
               stride: int = 2, output_paddings: tuple[int, int, int] = (1, 0, 1),
-              head_widths: Sequence[int] = (32, 32), head_out: int = 6) -> Network:
+              head_widths: Sequence[int] = (32, 32), head_out: int = 6,
+              layer_impls: dict[str, str] | None = None) -> Network:
     """U-Net affordance predictor (spec 3.7): 3 strided convs, 3 transposed convs with skip
     concatenations, a sigmoid mask, and an MLP head on the bottleneck (e.g. two 3-D finger
-    positions). apply(flat, image (H, W, C)) -> (mask (H, W), head (head_out,)). 266,247 params."""
+    positions). apply(flat, image (H, W, C)) -> (mask (H, W), head (head_out,)). 266,247 params.
+    layer_impls: how each conv runs (UNET_LAYER_IMPLS by default); the same function to round-off."""
+    impl = dict(UNET_LAYER_IMPLS if layer_impls is None else layer_impls)
+    if set(impl) != set(UNET_LAYER_IMPLS):
+        raise ValueError(f"make_unet layer_impls keys {sorted(impl)}: need {sorted(UNET_LAYER_IMPLS)}")
     h, w, c = image_shape
     entries, fan, sizes = [], {}, [(h, w)]
     enc_in = [c, channels, channels]
@@ -240,14 +297,15 @@ def make_unet(image_shape: tuple[int, int, int] = (64, 64, 1), channels: int = 3
 
     def apply(flat, image):
         p = layout.unflatten(flat)
-        e0 = jax.nn.relu(conv2d(image, p["enc0/w"], p["enc0/b"], stride))
-        e1 = jax.nn.relu(conv2d(e0, p["enc1/w"], p["enc1/b"], stride))
-        e2 = jax.nn.relu(conv2d(e1, p["enc2/w"], p["enc2/b"], stride))
-        d0 = jax.nn.relu(conv_transpose2d(e2, p["dec0/w"], p["dec0/b"], stride, output_paddings[0]))
+        e0 = jax.nn.relu(conv2d(image, p["enc0/w"], p["enc0/b"], stride, impl["enc0"]))
+        e1 = jax.nn.relu(conv2d(e0, p["enc1/w"], p["enc1/b"], stride, impl["enc1"]))
+        e2 = jax.nn.relu(conv2d(e1, p["enc2/w"], p["enc2/b"], stride, impl["enc2"]))
+        d0 = jax.nn.relu(conv_transpose2d(e2, p["dec0/w"], p["dec0/b"], stride, output_paddings[0],
+                                          impl["dec0"]))
         d1 = jax.nn.relu(conv_transpose2d(jnp.concatenate([d0, e1], -1), p["dec1/w"], p["dec1/b"],
-                                          stride, output_paddings[1]))
+                                          stride, output_paddings[1], impl["dec1"]))
         d2 = conv_transpose2d(jnp.concatenate([d1, e0], -1), p["dec2/w"], p["dec2/b"], stride,
-                              output_paddings[2])
+                              output_paddings[2], impl["dec2"])
         mask = jax.nn.sigmoid(d2[..., 0])
         head = _dense_apply(p, "head", len(head_sizes) - 1, e2.reshape(-1), jax.nn.relu)
         return mask, head

@@ -1,0 +1,93 @@
+"""The grasp rollout with the U-Net's conv implementations of before 2026-12-22 and of now.
+
+Why: `envs.policies.nets.UNET_LAYER_IMPLS` picks, per layer, XLA's conv gradient or the patch
+product, and XLA's transposed conv or one matmul; this shows what that buys, side by side in one
+process (same theta0 and phi, interleaved calls, medians), single-threaded on one core as a
+throughput worker, and that J and its gradient agree to round-off.
+Run: .venv/bin/python benchmarks/bench_unet_impls.py  ->  benchmarks/results/unet_impls.json
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+OUT = ROOT / "benchmarks" / "results" / "unet_impls.json"
+
+
+def measure(task_name: str, repeats: int) -> dict:
+    import jax
+    import jax.numpy as jnp
+
+    from bench_grasp_floor import interleaved_medians
+    from envs.grasp.task import make_grasp_task
+    from envs.policies.nets import UNET_LAYER_IMPLS, UNET_LAYER_IMPLS_BEFORE_2026_12_22
+
+    variants = {"before": UNET_LAYER_IMPLS_BEFORE_2026_12_22, "now": UNET_LAYER_IMPLS}
+    k_theta, k_phi = jax.random.split(jax.random.PRNGKey(0))  # bench_vision's theta and phi
+    fns, values = {}, {}
+    for label, impls in variants.items():
+        task = make_grasp_task(task_name, unet_layer_impls=impls)
+        theta, phi = task.init_theta(k_theta, 1)[0], task.sample_phi(k_phi, 1)[0]
+        forward = jax.jit(task.cost)
+        with_ad = jax.jit(jax.value_and_grad(task.cost, argnums=(0, 1)))
+        values[label] = with_ad(theta, phi)
+        fns[f"{label}_forward"] = lambda f=forward, t=theta, p=phi: f(t, p)
+        fns[f"{label}_value_and_grad"] = lambda g=with_ad, t=theta, p=phi: g(t, p)
+    ms = interleaved_medians(fns, repeats)
+    (j0, (gt0, gp0)), (j1, (gt1, gp1)) = values["before"], values["now"]
+
+    def rel(a, b):
+        return float(jnp.max(jnp.abs(a - b)) / jnp.maximum(jnp.max(jnp.abs(a)), 1e-30))
+
+    return {"ms": ms, "ratio_now_over_before": {
+                "forward": ms["now_forward"] / ms["before_forward"],
+                "value_and_grad": ms["now_value_and_grad"] / ms["before_value_and_grad"]},
+            "J": {"before": float(j0), "now": float(j1)},
+            "largest_relative_difference": {"J": rel(j0, j1), "dJ_dtheta": rel(gt0, gt1),
+                                            "dJ_dphi": rel(gp0, gp1)},
+            "layer_impls": variants}
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--repeats", type=int, default=40)
+    parser.add_argument("--tasks", default="grasp_box,grasp_mug")
+    parser.add_argument("--pinned", action="store_true", help=argparse.SUPPRESS)
+    args = parser.parse_args()
+    if not args.pinned:  # one single-threaded process on one core, as a throughput worker
+        from bench_vision import SINGLE_THREAD
+
+        core = str(sorted(os.sched_getaffinity(0))[-1])
+        env = dict(os.environ, XLA_FLAGS=SINGLE_THREAD)
+        return subprocess.call(["taskset", "-c", core, sys.executable, __file__, "--pinned",
+                                "--repeats", str(args.repeats), "--tasks", args.tasks], env=env)
+    from bench_vision import write_results
+    from pipeline.runtime import configure_jax
+
+    configure_jax()
+    load = os.getloadavg()
+    results = {}
+    for name in args.tasks.split(","):
+        r = results[name] = measure(name, args.repeats)
+        ms, d = r["ms"], r["largest_relative_difference"]
+        print(f"{name}: forward {ms['before_forward']:.2f} -> {ms['now_forward']:.2f} ms "
+              f"({r['ratio_now_over_before']['forward']:.2f}x), value_and_grad "
+              f"{ms['before_value_and_grad']:.2f} -> {ms['now_value_and_grad']:.2f} ms "
+              f"({r['ratio_now_over_before']['value_and_grad']:.2f}x); relative differences "
+              f"J {d['J']:.1e}, dJ/dtheta {d['dJ_dtheta']:.1e}, dJ/dphi {d['dJ_dphi']:.1e}", flush=True)
+    write_results(OUT, {"benchmark": "unet_layer_impls_before_and_now",
+                        "statistic": f"median of {args.repeats}, interleaved, one core, single-threaded XLA",
+                        "measured_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+                        "load_average_at_start": load, "results": results})
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
