@@ -91,14 +91,16 @@ def measure(task_name: str, repeats: int) -> dict:
     for name, x_shape, w_shape, n in layers:
         pad = net.info["output_paddings"][int(name[-1])]
         s = net.info["stride"]
-        layer = (lambda x, w: conv2d(x, w, 0.0, s)) if name.startswith("enc") else (
-            lambda x, w, p=pad: conv_transpose2d(x, w, 0.0, s, p))
+        impl = net.info["layer_impls"][name]  # as the U-Net runs this layer
+        layer = (lambda x, w, i=impl: conv2d(x, w, 0.0, s, i)) if name.startswith("enc") else (
+            lambda x, w, p=pad, i=impl: conv_transpose2d(x, w, 0.0, s, p, i))
         x, w = jax.random.normal(key, x_shape), 0.01 * jax.random.normal(key, w_shape)
         fwd = jax.jit(layer)
         grad = jax.jit(jax.grad(lambda x, w, f=layer: jnp.sum(f(x, w) ** 2), argnums=(0, 1)))
         fns[f"{name}_forward"] = lambda f=fwd, x=x, w=w: f(x, w)
         fns[f"{name}_forward_and_grad"] = lambda g=grad, x=x, w=w: g(x, w)
-        macs[name] = {"input": list(x_shape), "kernel": list(w_shape), "multiply_adds": n}
+        macs[name] = {"input": list(x_shape), "kernel": list(w_shape), "multiply_adds": n,
+                      "impl": impl}
     ms = interleaved_medians(fns, repeats)
     unet_flop = 2 * sum(v["multiply_adds"] for v in macs.values())
     for name in macs:

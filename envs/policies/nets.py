@@ -313,4 +313,4 @@ def make_unet(image_shape: tuple[int, int, int] = (64, 64, 1), channels: int = 3
     return Network(layout, _init_from(layout, fan), apply,
                    {"kind": "unet", "image_shape": list(image_shape), "channels": channels,
                     "kernel": kernel, "stride": stride, "output_paddings": list(output_paddings),
-                    "head_sizes": head_sizes})
+                    "head_sizes": head_sizes, "layer_impls": impl})
