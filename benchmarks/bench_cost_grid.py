@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import argparse
 import os
-import subprocess
 import sys
 import time
 from pathlib import Path
@@ -75,11 +74,9 @@ def main() -> int:
     parser.add_argument("--pinned", action="store_true", help=argparse.SUPPRESS)
     args = parser.parse_args()
     if not args.pinned:  # one single-threaded process on one core, as one chain actor
-        from bench_vision import SINGLE_THREAD
+        from bench_vision import rerun_pinned
 
-        core = str(sorted(os.sched_getaffinity(0))[-1])
-        return subprocess.call(["taskset", "-c", core, sys.executable, __file__, "--pinned",
-                                *sys.argv[1:]], env=dict(os.environ, XLA_FLAGS=SINGLE_THREAD))
+        return rerun_pinned(__file__)
     from bench_vision import write_results
     from pipeline.runtime import configure_jax
 

@@ -11,7 +11,6 @@ from __future__ import annotations
 import argparse
 import os
 import statistics
-import subprocess
 import sys
 import time
 from pathlib import Path
@@ -130,12 +129,9 @@ def main() -> int:
     parser.add_argument("--pinned", action="store_true", help=argparse.SUPPRESS)
     args = parser.parse_args()
     if not args.pinned:  # one single-threaded process on one core, as a throughput worker
-        from bench_vision import SINGLE_THREAD
+        from bench_vision import rerun_pinned
 
-        core = str(sorted(os.sched_getaffinity(0))[-1])
-        env = dict(os.environ, XLA_FLAGS=SINGLE_THREAD)
-        return subprocess.call(["taskset", "-c", core, sys.executable, __file__, "--pinned",
-                                "--repeats", str(args.repeats), "--tasks", args.tasks], env=env)
+        return rerun_pinned(__file__)
     from bench_vision import write_results
     from pipeline.runtime import configure_jax
 

@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import os
 import statistics
-import subprocess
 import sys
 import time
 from pathlib import Path
@@ -87,11 +86,9 @@ def measure() -> dict:
 
 def main() -> int:
     if "--pinned" not in sys.argv:   # one single-threaded process on one core
-        from bench_vision import SINGLE_THREAD
+        from bench_vision import rerun_pinned
 
-        core = str(sorted(os.sched_getaffinity(0))[-1])
-        return subprocess.call(["taskset", "-c", core, sys.executable, __file__, "--pinned"],
-                               env=dict(os.environ, XLA_FLAGS=SINGLE_THREAD))
+        return rerun_pinned(__file__)
     from bench_vision import write_results
 
     load = os.getloadavg()

@@ -29,6 +29,14 @@ PAPER_GPU = {  # seconds per rollout on an RTX A4000 (paper, runtime table): for
 SINGLE_THREAD = "--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1"
 
 
+def rerun_pinned(script: str) -> int:
+    """Run `script` again with this command line plus --pinned, single-threaded on this process's
+    last core (one throughput worker or chain actor's share); returns its exit status."""
+    core = str(sorted(os.sched_getaffinity(0))[-1])
+    return subprocess.call(["taskset", "-c", core, sys.executable, script, "--pinned", *sys.argv[1:]],
+                           env=dict(os.environ, XLA_FLAGS=SINGLE_THREAD))
+
+
 def _timed(fn, args, repeats: int) -> tuple[float, float, list[float]]:
     import jax
 
