@@ -90,8 +90,8 @@ def measure(task_name: str, repeats: int) -> dict:
     for name, x_shape, w_shape, n in layers:
         pad = net.info["output_paddings"][int(name[-1])]
         s = net.info["stride"]
-        impl = net.info["layer_impls"][name]  # as the U-Net runs this layer
-        layer = (lambda x, w, i=impl: conv2d(x, w, 0.0, s, i)) if name.startswith("enc") else (
+        impl = net.info["layer_impls"].get(name, "patches")  # as the U-Net runs this layer
+        layer = (lambda x, w: conv2d(x, w, 0.0, s)) if name.startswith("enc") else (
             lambda x, w, p=pad, i=impl: conv_transpose2d(x, w, 0.0, s, p, i))
         x, w = jax.random.normal(key, x_shape), 0.01 * jax.random.normal(key, w_shape)
         fwd = jax.jit(layer)

@@ -1,9 +1,10 @@
 """The grasp rollout with the U-Net's conv implementations of before 2026-12-22 and of now.
 
-Why: `envs.policies.nets.UNET_LAYER_IMPLS` picks, per layer, XLA's conv gradient or the patch
-product, and XLA's transposed conv or one matmul; this shows what that buys, side by side in one
+Why: `envs.policies.nets.UNET_LAYER_IMPLS` picks, per decoder layer, XLA's transposed conv or one
+matmul and a placement; this shows what that buys, side by side in one
 process (same theta0 and phi, interleaved calls, medians), single-threaded on one core as a
-throughput worker, and that J and its gradient agree to round-off.
+throughput worker or chain actor: one rollout, and the samplers' and evaluator's batches; and
+that J and its gradient agree to round-off.
 Run: .venv/bin/python benchmarks/bench_unet_impls.py  ->  benchmarks/results/unet_impls.json
 """
 
@@ -18,6 +19,27 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 OUT = ROOT / "benchmarks" / "results" / "unet_impls.json"
+
+
+BATCHED_CASES = ("repair_grid_value_and_grad", "failure_grid_value_and_grad", "evaluation_forward")
+
+
+def batched_cases(task, theta0) -> dict:
+    """The samplers' and the evaluator's batches through the task's own cost_grid / policy_batch:
+    value_and_grad of a chain actor's repair grid (3 policies x 5 failures) w.r.t. the policies and
+    of its failure grid (5 x 3) w.r.t. the environments, and J of theta0 on 20 test samples."""
+    import jax
+
+    from radium_core.logdensity import pairwise_costs
+
+    k_theta, k_phi, k_test = jax.random.split(jax.random.PRNGKey(0), 3)
+    thetas = theta0 + 1e-3 * jax.random.normal(k_theta, (5, task.theta_dim))
+    phis, tests = task.sample_phi(k_phi, 5), task.sample_phi(k_test, 20)
+    return {"repair_grid_value_and_grad": (
+                jax.value_and_grad(lambda th: pairwise_costs(task, th, phis).sum()), (thetas[:3],)),
+            "failure_grid_value_and_grad": (
+                jax.value_and_grad(lambda ph: pairwise_costs(task, thetas, ph).sum()), (phis[:3],)),
+            "evaluation_forward": (task.policy_costs, (theta0, tests))}
 
 
 def measure(task_name: str, repeats: int) -> dict:
@@ -39,6 +61,8 @@ def measure(task_name: str, repeats: int) -> dict:
         values[label] = with_ad(theta, phi)
         fns[f"{label}_forward"] = lambda f=forward, t=theta, p=phi: f(t, p)
         fns[f"{label}_value_and_grad"] = lambda g=with_ad, t=theta, p=phi: g(t, p)
+        for case, (fn, args) in batched_cases(task, theta).items():
+            fns[f"{label}_{case}"] = lambda f=jax.jit(fn), a=args: f(*a)
     ms = interleaved_medians(fns, repeats)
     (j0, (gt0, gp0)), (j1, (gt1, gp1)) = values["before"], values["now"]
 
@@ -46,8 +70,8 @@ def measure(task_name: str, repeats: int) -> dict:
         return float(jnp.max(jnp.abs(a - b)) / jnp.maximum(jnp.max(jnp.abs(a)), 1e-30))
 
     return {"ms": ms, "ratio_now_over_before": {
-                "forward": ms["now_forward"] / ms["before_forward"],
-                "value_and_grad": ms["now_value_and_grad"] / ms["before_value_and_grad"]},
+                case: ms[f"now_{case}"] / ms[f"before_{case}"]
+                for case in ("forward", "value_and_grad", *BATCHED_CASES)},
             "J": {"before": float(j0), "now": float(j1)},
             "largest_relative_difference": {"J": rel(j0, j1), "dJ_dtheta": rel(gt0, gt1),
                                             "dJ_dphi": rel(gp0, gp1)},
@@ -76,7 +100,10 @@ def main() -> int:
         print(f"{name}: forward {ms['before_forward']:.2f} -> {ms['now_forward']:.2f} ms "
               f"({r['ratio_now_over_before']['forward']:.2f}x), value_and_grad "
               f"{ms['before_value_and_grad']:.2f} -> {ms['now_value_and_grad']:.2f} ms "
-              f"({r['ratio_now_over_before']['value_and_grad']:.2f}x); relative differences "
+              f"({r['ratio_now_over_before']['value_and_grad']:.2f}x); "
+              + "".join(f"{c} {ms['before_' + c]:.1f} -> {ms['now_' + c]:.1f} ms "
+                        f"({r['ratio_now_over_before'][c]:.2f}x); " for c in BATCHED_CASES)
+              + f"relative differences "
               f"J {d['J']:.1e}, dJ/dtheta {d['dJ_dtheta']:.1e}, dJ/dphi {d['dJ_dphi']:.1e}", flush=True)
     write_results(OUT, {"benchmark": "unet_layer_impls_before_and_now",
                         "statistic": f"median of {args.repeats}, interleaved, one core, single-threaded XLA",

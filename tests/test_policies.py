@@ -123,7 +123,7 @@ def test_unet_layer_impls_agree_and_are_validated():
     with pytest.raises(ValueError, match="allowed"):
         make_unet(layer_impls=dict(UNET_LAYER_IMPLS_BEFORE_2026_12_22, dec0="fft")).apply(flat, image)
     with pytest.raises(ValueError, match="need"):
-        make_unet(layer_impls={"enc0": "xla"})
+        make_unet(layer_impls={"dec0": "xla"})
 
 
 def test_conv_transpose_size_rule_and_adjoint():

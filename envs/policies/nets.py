@@ -36,16 +36,12 @@ class Network:
         return self.layout.size
 
 
-CONV_REVERSE = ("patches", "xla")
 CONV_TRANSPOSE_FORWARD = ("xla", "matmul")
 
 
-def conv2d(x: Array, w: Array, b: Array, stride: int = 1, reverse: str = "patches") -> Array:
-    """x: (H, W, Cin), w: (k, k, Cin, Cout), b: (Cout,) -> VALID convolution (H', W', Cout).
-    reverse: how the gradient runs, "patches" (a matrix product, fast inside a scan) or "xla"."""
-    if reverse not in CONV_REVERSE:
-        raise ValueError(f"conv2d reverse={reverse!r}: allowed {CONV_REVERSE}")
-    return (_conv_by_xla(x, w, stride) if reverse == "xla" else _conv_valid(x, w, stride)) + b
+def conv2d(x: Array, w: Array, b: Array, stride: int = 1) -> Array:
+    """x: (H, W, Cin), w: (k, k, Cin, Cout), b: (Cout,) -> VALID convolution (H', W', Cout)."""
+    return _conv_valid(x, w, stride) + b
 
 
 def _conv_by_xla(x: Array, w: Array, stride: int) -> Array:
@@ -251,14 +247,11 @@ def make_cnn_policy(image_shape: tuple[int, int, int], convs: Sequence[tuple[int
                     "activation": activation})
 
 
-# Per layer of the U-Net: the encoders' reverse pass (CONV_REVERSE) and the decoders' forward
-# (CONV_TRANSPOSE_FORWARD), the faster of each on this CPU, one core, at the grasp tasks' 64 x 64
-# shapes (2026-12-22, docs/vision.md). The U-Net runs outside a scan, where XLA's own conv gradient
-# is fine for enc0 and enc1 (0.88x and 0.64x the patches); enc2 and dec1 keep the defaults.
-UNET_LAYER_IMPLS = {"enc0": "xla", "enc1": "xla", "enc2": "patches",
-                    "dec0": "matmul", "dec1": "xla", "dec2": "matmul"}
-UNET_LAYER_IMPLS_BEFORE_2026_12_22 = {"enc0": "patches", "enc1": "patches", "enc2": "patches",
-                                      "dec0": "xla", "dec1": "xla", "dec2": "xla"}
+# The U-Net decoders' forward passes (CONV_TRANSPOSE_FORWARD), the faster on this CPU at the grasp
+# tasks' 64 x 64 shapes, one core, alone and in the samplers' batches (2026-12-22, docs/vision.md):
+# one matmul for the 3 x 3 -> 11 x 11 and 29 x 29 -> 63 x 63 layers, XLA's for the 12 x 12 one.
+UNET_LAYER_IMPLS = {"dec0": "matmul", "dec1": "xla", "dec2": "matmul"}
+UNET_LAYER_IMPLS_BEFORE_2026_12_22 = {"dec0": "xla", "dec1": "xla", "dec2": "xla"}
 
 
 def make_unet(image_shape: tuple[int, int, int] = (64, 64, 1), channels: int = 32, kernel: int = 7,
@@ -268,7 +261,7 @@ def make_unet(image_shape: tuple[int, int, int] = (64, 64, 1), channels: int = 3
     """U-Net affordance predictor (spec 3.7): 3 strided convs, 3 transposed convs with skip
     concatenations, a sigmoid mask, and an MLP head on the bottleneck (e.g. two 3-D finger
     positions). apply(flat, image (H, W, C)) -> (mask (H, W), head (head_out,)). 266,247 params.
-    layer_impls: how each conv runs (UNET_LAYER_IMPLS by default); the same function to round-off."""
+    layer_impls: how each decoder runs (UNET_LAYER_IMPLS by default); the same function to round-off."""
     impl = dict(UNET_LAYER_IMPLS if layer_impls is None else layer_impls)
     if set(impl) != set(UNET_LAYER_IMPLS):
         raise ValueError(f"make_unet layer_impls keys {sorted(impl)}: need {sorted(UNET_LAYER_IMPLS)}")
@@ -297,9 +290,9 @@ def make_unet(image_shape: tuple[int, int, int] = (64, 64, 1), channels: int = 3
 
     def apply(flat, image):
         p = layout.unflatten(flat)
-        e0 = jax.nn.relu(conv2d(image, p["enc0/w"], p["enc0/b"], stride, impl["enc0"]))
-        e1 = jax.nn.relu(conv2d(e0, p["enc1/w"], p["enc1/b"], stride, impl["enc1"]))
-        e2 = jax.nn.relu(conv2d(e1, p["enc2/w"], p["enc2/b"], stride, impl["enc2"]))
+        e0 = jax.nn.relu(conv2d(image, p["enc0/w"], p["enc0/b"], stride))
+        e1 = jax.nn.relu(conv2d(e0, p["enc1/w"], p["enc1/b"], stride))
+        e2 = jax.nn.relu(conv2d(e1, p["enc2/w"], p["enc2/b"], stride))
         d0 = jax.nn.relu(conv_transpose2d(e2, p["dec0/w"], p["dec0/b"], stride, output_paddings[0],
                                           impl["dec0"]))
         d1 = jax.nn.relu(conv_transpose2d(jnp.concatenate([d0, e1], -1), p["dec1/w"], p["dec1/b"],
