@@ -105,7 +105,7 @@ def test_conv_transpose_by_matmul_equals_xlas(stride, shape, kernel):
 
 
 def test_unet_layer_impls_agree_and_are_validated():
-    """The U-Net with its per-layer conv choices is the same function, value and gradient, as
+    """The U-Net with its decoder choices is the same function, value and gradient, as
     with the implementations of before 2026-12-22; unknown choices are errors naming the options."""
     from envs.policies.nets import UNET_LAYER_IMPLS_BEFORE_2026_12_22
 

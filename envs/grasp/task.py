@@ -33,7 +33,7 @@ PHI_BLOCKS = (("object_x", 1, "m", "object centre x ~ N(0, 0.1^2)"),
 
 def policy_network(layer_impls: dict[str, str] | None = None):
     """The affordance U-Net: (64, 64, 1) depth / 2 m in, sigmoid mask (64, 64) + fingers (6,).
-    layer_impls: how its convs run (envs.policies.nets.UNET_LAYER_IMPLS by default; benchmarks)."""
+    layer_impls: how its decoders run (envs.policies.nets.UNET_LAYER_IMPLS by default; benchmarks)."""
     return make_unet((64, 64, 1), layer_impls=layer_impls)
 
 
@@ -46,7 +46,7 @@ def make_grasp_task(name: str, render: RenderConfig | None = None, theta0="pretr
                     unet_layer_impls: dict[str, str] | None = None) -> Task:
     """The task `name` in KINDS. render: a RenderConfig (64 x 64: the U-Net's input size; fewer
     march steps for cheap tests); theta0: "pretrained" (envs/weights/<name>.npz) or an array;
-    unet_layer_impls: the U-Net's conv implementations (default: the fastest measured here)."""
+    unet_layer_impls: the U-Net decoders' implementations (default: UNET_LAYER_IMPLS)."""
     if name not in KINDS:
         raise ValueError(f"unknown grasp task {name!r}; known: {', '.join(KINDS)}")
     kind = KINDS[name]

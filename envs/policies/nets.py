@@ -129,7 +129,7 @@ _TRANSPOSE_FORWARDS = {"xla": _conv_transpose_by_xla, "matmul": _conv_transpose_
 
 
 @functools.partial(jax.custom_vjp, nondiff_argnums=(2, 3))
-def _conv_transpose_valid(x: Array, w: Array, stride: int, forward: str = "xla") -> Array:
+def _conv_transpose_valid(x: Array, w: Array, stride: int, forward: str) -> Array:
     """A transposed convolution forward (XLA's or one matmul); its reverse pass by hand (a conv and a matmul).
 
     Why: XLA:CPU differentiates a transposed convolution through slow dilated convolutions. The
