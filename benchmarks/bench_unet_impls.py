@@ -1,4 +1,4 @@
-"""The grasp rollout with the U-Net's conv implementations of before 2026-12-22 and of now.
+"""The grasp rollout with the U-Net decoders' implementations of before 2026-12-22 and of now.
 
 Why: `envs.policies.nets.UNET_LAYER_IMPLS` picks, per decoder layer, XLA's transposed conv or one
 matmul and a placement; this shows what that buys, side by side in one

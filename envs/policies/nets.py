@@ -36,9 +36,6 @@ class Network:
         return self.layout.size
 
 
-CONV_TRANSPOSE_FORWARD = ("xla", "matmul")
-
-
 def conv2d(x: Array, w: Array, b: Array, stride: int = 1) -> Array:
     """x: (H, W, Cin), w: (k, k, Cin, Cout), b: (Cout,) -> VALID convolution (H', W', Cout)."""
     return _conv_valid(x, w, stride) + b
@@ -85,8 +82,7 @@ def conv_transpose2d(x: Array, w: Array, b: Array, stride: int, output_padding: 
     """x: (H, W, Cin), w: (k, k, Cin, Cout) -> ((H-1) s + k + p, ..., Cout), PyTorch's size rule
     (the `output_padding` rows and columns at the far edge get the bias only, as in PyTorch).
     forward: "xla" (XLA's transposed convolution) or "matmul" (one matrix product + placement)."""
-    if forward not in CONV_TRANSPOSE_FORWARD:
-        raise ValueError(f"conv_transpose2d forward={forward!r}: allowed {CONV_TRANSPOSE_FORWARD}")
+    _check_transpose_forward("conv_transpose2d forward", forward)
     y = _conv_transpose_valid(x, w, stride, forward)
     if output_padding:
         y = jnp.pad(y, ((0, output_padding), (0, output_padding), (0, 0)))
@@ -126,6 +122,11 @@ def _conv_transpose_by_matmul(x: Array, w: Array, stride: int) -> Array:
 
 
 _TRANSPOSE_FORWARDS = {"xla": _conv_transpose_by_xla, "matmul": _conv_transpose_by_matmul}
+
+
+def _check_transpose_forward(field: str, forward: str) -> None:
+    if forward not in _TRANSPOSE_FORWARDS:
+        raise ValueError(f"{field}={forward!r}: allowed {tuple(_TRANSPOSE_FORWARDS)}")
 
 
 @functools.partial(jax.custom_vjp, nondiff_argnums=(2, 3))
@@ -247,7 +248,7 @@ def make_cnn_policy(image_shape: tuple[int, int, int], convs: Sequence[tuple[int
                     "activation": activation})
 
 
-# The U-Net decoders' forward passes (CONV_TRANSPOSE_FORWARD), the faster on this CPU at the grasp
+# The U-Net decoders' forward passes (conv_transpose2d's `forward`), the faster on this CPU at the grasp
 # tasks' 64 x 64 shapes, one core, alone and in the samplers' batches (2026-12-22, docs/vision.md):
 # one matmul for the 3 x 3 -> 11 x 11 and 29 x 29 -> 63 x 63 layers, XLA's for the 12 x 12 one.
 UNET_LAYER_IMPLS = {"dec0": "matmul", "dec1": "xla", "dec2": "matmul"}
@@ -265,6 +266,8 @@ def make_unet(image_shape: tuple[int, int, int] = (64, 64, 1), channels: int = 3
     impl = dict(UNET_LAYER_IMPLS if layer_impls is None else layer_impls)
     if set(impl) != set(UNET_LAYER_IMPLS):
         raise ValueError(f"make_unet layer_impls keys {sorted(impl)}: need {sorted(UNET_LAYER_IMPLS)}")
+    for layer, forward in impl.items():
+        _check_transpose_forward(f"make_unet layer_impls[{layer!r}]", forward)
     h, w, c = image_shape
     entries, fan, sizes = [], {}, [(h, w)]
     enc_in = [c, channels, channels]
