@@ -154,6 +154,17 @@ def _failure_arrays(ctx: BundleContext, target: Target | None) -> dict[str, Arra
     return arrays
 
 
+def _verdict(summary: Mapping[str, Any]) -> dict[str, Any] | None:
+    """The run's repair verdict (summaries written before 2026-12-22 lack it: from their metrics)."""
+    if summary.get("repair_verdict"):
+        return summary["repair_verdict"]
+    if summary.get("initial") and summary.get("repaired"):
+        from radium_core.evaluation import repair_verdict
+
+        return repair_verdict(summary["initial"], summary["repaired"])
+    return None
+
+
 def _readme(ctx: BundleContext, manifest: dict[str, Any], target: Target | None) -> str:
     s = ctx.summary
     rows = "\n".join(f"| `{f['path']}` | {f['meaning']} |" for f in manifest["files"])
@@ -166,6 +177,13 @@ def _readme(ctx: BundleContext, manifest: dict[str, Any], target: Target | None)
                            f"[{100 * ci[0]:.1f}%, {100 * ci[1]:.1f}%] | {m['mean_cost']:.4f} | "
                            f"{m.get('p99_cost', float('nan')):.4f} |")
     metrics_text = "\n".join(metrics)
+    verdict = manifest.get("repair_verdict") or {}
+    if verdict.get("verdict") == "worse":
+        metrics_text += ("\n\n**Warning: the repaired policy fails more often than the initial one "
+                         "in simulation** (95% intervals disjoint). Do not take it to hardware "
+                         "before a look at the run's repair settings.")
+    elif verdict:
+        metrics_text += (f"\n\nRepair verdict: {verdict['verdict']} ({verdict['rule']}).")
     section = target.readme(ctx) if target is not None else ""
     code = (f"the run's code at commit {manifest['run_git']}" if manifest.get("run_git") else
             "the run's code commit unrecorded")
@@ -260,6 +278,7 @@ def write_bundle(run_dir: str | Path, out_dir: str | Path = "bundles", *,
             "created_utc": created or _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
             "failure_level": task.failure_level, "scenarios": ctx.scenarios,
             "test_metrics": {"initial": summary.get("initial"), "repaired": summary.get("repaired")},
+            "repair_verdict": _verdict(summary),
             "mlflow": summary.get("mlflow"), "versions": versions(),
             "files": [{"path": f.path, "meaning": f.meaning} for f in files],
         }

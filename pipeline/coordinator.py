@@ -341,6 +341,7 @@ def run_experiment(config: ExperimentConfig, run_id: str | None = None, console=
                              **_prefixed("final/repaired", state.repaired),
                              "final/wall_time_seconds": wall,
                              "final/predicted_failures": float((failure_costs > task.failure_level).sum())})
+        tracker.set_tags({"repair_verdict": summary["repair_verdict"]["verdict"]})
         tracker.log_artifacts(run_dir)
         status = "FINISHED"
         print_summary(console, summary)

@@ -14,6 +14,7 @@ import numpy as np
 from hardware_export.atomic import atomic_path, write_json
 from hardware_export.parquet import write_failure_set, write_policy
 from hardware_export.provenance import git_revision, versions
+from radium_core.evaluation import repair_verdict
 
 def _mean_pairwise_distance(x: np.ndarray) -> float:
     if x.shape[0] < 2:
@@ -47,6 +48,7 @@ def write_run_outputs(*, run_dir: Path, run_id: str, config, task, method, initi
         "wall_time_seconds": wall_time, "run_dir": str(run_dir),
         "resumed_from_round": resumed_from, "timing": timing or {},
         "initial": initial, "repaired": repaired, "final_policy_chain": best_chain,
+        "repair_verdict": repair_verdict(initial, repaired),
         "failure_set": {"size": int(phis.shape[0]),
                         "failures": int((failure_costs > task.failure_level).sum()),
                         "mean_cost": float(np.mean(failure_costs)),

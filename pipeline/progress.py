@@ -61,6 +61,14 @@ def print_summary(console: Console, summary: Mapping[str, Any]) -> None:
                        ("max_cost", "max cost")):
         table.add_row(label, f"{init[key]:.4f}", f"{rep[key]:.4f}")
     console.print(table)
+    verdict = summary.get("repair_verdict")
+    if verdict and verdict["verdict"] == "worse":
+        console.print("[bold red]warning: the repaired policy fails more often than the initial one "
+                      "on the test set (95% intervals disjoint); do not deploy it without a look at "
+                      "the repair settings (docs/vision.md, grasp and drone repair)[/]")
+    elif verdict:
+        console.print(f"repair: {verdict['verdict']} (95% intervals of the test failure rate "
+                      f"{'disjoint' if verdict['verdict'] == 'better' else 'overlap'})")
     fs = summary["failure_set"]
     console.print(f"predicted failures: {fs['failures']} of {fs['size']} chains above J* = "
                   f"{summary['failure_level']}; mean pairwise distance {fs['mean_pairwise_distance']:.3f}")

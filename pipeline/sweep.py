@@ -154,7 +154,11 @@ def load_sweep_record(task: str, sweep_id: str, runs_dir: str | None = None) -> 
 
 def cell_row(config: ExperimentConfig, run_id: str, summary: dict[str, Any]) -> dict[str, Any]:
     """One line of cells.csv: a finished cell's identity and test metrics, from its summary."""
+    from radium_core.evaluation import repair_verdict
+
+    verdict = summary.get("repair_verdict") or repair_verdict(summary["initial"], summary["repaired"])
     return {"method": config.method, "seed": config.seed, "run_id": run_id,
+            "repair_verdict": verdict["verdict"],
             "mlflow_run_id": (summary.get("mlflow") or {}).get("run_id"),
             "wall_time_seconds": summary["wall_time_seconds"],
             "predicted_failures": summary["failure_set"]["failures"],

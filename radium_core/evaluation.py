@@ -6,7 +6,7 @@ JAX, so they can run on-device next to the batched cost evaluation.
 
 from __future__ import annotations
 
-from typing import NamedTuple
+from typing import Any, Mapping, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -94,3 +94,22 @@ def cost_statistics(costs: Array, failure_level: float) -> CostStatistics:
         num_samples=num_samples,
         nan_count=jnp.sum(is_nan),
     )
+
+
+REPAIR_VERDICTS = ("better", "worse", "unclear")
+
+
+def repair_verdict(initial: Mapping[str, Any], repaired: Mapping[str, Any]) -> dict[str, Any]:
+    """Did the repair change the test failure rate? initial, repaired: {"failure_rate": p,
+    "failure_rate_ci": (low, high)} (host floats); "better" / "worse" where the two 95% intervals
+    do not overlap, else "unclear".
+
+    Why: the same test set scores both policies, so disjoint intervals are a conservative sign
+    of a real change; a run whose repair made the policy fail more often says so at its end,
+    in summary.json, MLflow and the hardware bundle, before anyone deploys it."""
+    (i_low, i_high), (r_low, r_high) = initial["failure_rate_ci"], repaired["failure_rate_ci"]
+    verdict = "better" if r_high < i_low else "worse" if r_low > i_high else "unclear"
+    return {"verdict": verdict, "initial_failure_rate": initial["failure_rate"],
+            "repaired_failure_rate": repaired["failure_rate"],
+            "rule": "better / worse: the 95% Clopper-Pearson intervals of the test failure rate "
+                    "do not overlap; unclear: they overlap"}

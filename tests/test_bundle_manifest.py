@@ -59,6 +59,7 @@ def test_round_trip_and_manifest(made):
     assert (m["task"], m["method"], m["seed"], m["run_id"]) == ("search3v5", "r1", 0, run_dir.name)
     assert m["config"] == summary["config"] and m["config_hash"] == config_hash(summary["config"])
     assert m["test_metrics"] == {"initial": summary["initial"], "repaired": summary["repaired"]}
+    assert m["repair_verdict"] == summary["repair_verdict"]
     assert m["git"] and m["created_utc"].endswith("+00:00") and m["target"] == "robotarium"
     listed = {f["path"] for f in m["files"]}
     on_disk = {p.name for p in folder.iterdir()} - {MANIFEST}
@@ -157,6 +158,27 @@ def test_failed_export_leaves_the_old_bundle(made, tmp_path, monkeypatch):
     assert write_bundle(run_dir, out, created="2026-01-01T00:00:00+00:00") == target
     assert load_bundle(target).manifest["created_utc"] == "2026-01-01T00:00:00+00:00"
     assert sorted(p.name for p in target.parent.iterdir()) == [run_dir.name]
+
+
+def test_a_repair_that_made_the_policy_worse_is_flagged_in_the_bundle(made, tmp_path, monkeypatch):
+    """A run whose repaired policy fails more often gets the warning in README.md; a summary of
+    before the verdict existed gets one from its metrics."""
+    run_dir, folder, _ = made
+    old_run = shutil.copytree(run_dir, tmp_path / "runs" / "search3v5" / run_dir.name)
+    summary = json.loads((old_run / "summary.json").read_text())
+    del summary["repair_verdict"]
+    summary["initial"].update(failure_rate=0.1, failure_rate_ci=[0.05, 0.15])
+    summary["repaired"].update(failure_rate=0.9, failure_rate_ci=[0.8, 0.95])
+    (old_run / "summary.json").write_text(json.dumps(summary))
+    arrays = load_bundle(folder).failures["arrays"]
+    cached = {p: {k.split(".", 1)[1]: v for k, v in arrays.items() if k.startswith(p + ".")}
+              for p in ("repaired", "nominal")}
+    monkeypatch.setattr(bundle_module, "simulate_scenarios", lambda *a: cached)
+    target = write_bundle(old_run, tmp_path / "bundles")
+    verdict = load_bundle(target).manifest["repair_verdict"]
+    assert (verdict["verdict"], verdict["repaired_failure_rate"]) == ("worse", 0.9)
+    assert "fails more often than the initial one" in (target / "README.md").read_text()
+    assert "fails more often" not in (folder / "README.md").read_text()
 
 
 def test_export_cli_errors(tmp_path, capsys):

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 import scipy.stats
 
-from radium_core.evaluation import clopper_pearson, cost_statistics
+from radium_core.evaluation import clopper_pearson, cost_statistics, repair_verdict
 
 FAST_COMPILE = {"xla_backend_optimization_level": 0}
 CLOPPER_PEARSON = jax.jit(clopper_pearson, compiler_options=FAST_COMPILE)
@@ -73,6 +73,19 @@ def test_failure_is_strictly_above_the_level():
     assert float(stats.failure_rate_ci_high) == pytest.approx(1.0 - 0.025 ** (1.0 / 99), abs=1e-5)
 
 
+def test_repair_verdict_needs_disjoint_intervals():
+    def rate(p, low, high):
+        return {"failure_rate": p, "failure_rate_ci": [low, high]}
+
+    initial = rate(0.153, 0.131, 0.177)  # grasp_box theta0 on 1000 test samples
+    assert repair_verdict(initial, rate(1.0, 0.996, 1.0))["verdict"] == "worse"
+    assert repair_verdict(initial, rate(0.072, 0.057, 0.090))["verdict"] == "better"
+    assert repair_verdict(initial, rate(0.130, 0.110, 0.152))["verdict"] == "unclear"  # overlap
+    assert repair_verdict(initial, rate(0.190, 0.177, 0.205))["verdict"] == "unclear"  # they touch
+    v = repair_verdict(initial, rate(0.5, 0.4, 0.6))
+    assert (v["initial_failure_rate"], v["repaired_failure_rate"]) == (0.153, 0.5) and v["rule"]
+
+
 def test_policy_evaluator_in_batches_equals_one_batch():
     """evaluation.batch_size loops over batches (the last one padded); the costs are unchanged."""
     from envs import make_task
@@ -120,3 +133,28 @@ def test_per_policy_grid_and_shared_policy_batch_equal_the_flat_batch():
     for task in (flat, per_policy):
         np.testing.assert_allclose(pairwise_costs(task, thetas, phis), want, rtol=1e-6)
         np.testing.assert_allclose(task.policy_costs(thetas[1], phis), want[1], rtol=1e-6)
+
+
+def test_the_run_summary_warns_when_the_repair_made_things_worse():
+    from rich.console import Console
+
+    from pipeline.progress import print_summary
+
+    def rate(p, low, high):
+        return {"failure_rate": p, "failure_rate_ci": [low, high], "mean_cost": 0.0,
+                "p99_cost": 0.0, "max_cost": 0.0}
+
+    initial, repaired = rate(0.153, 0.131, 0.177), rate(1.0, 0.996, 1.0)
+    summary = {"task": "grasp_box", "method": "r1", "seed": 0, "run_id": "x", "initial": initial,
+               "repaired": repaired, "repair_verdict": repair_verdict(initial, repaired),
+               "failure_set": {"failures": 0, "size": 5, "mean_pairwise_distance": 1.0},
+               "failure_level": 0.003, "wall_time_seconds": 1.0, "run_dir": "runs/x"}
+    console = Console(record=True, width=200)
+    print_summary(console, summary)
+    assert "warning: the repaired policy fails more often than the initial one" in console.export_text()
+    summary["repaired"] = rate(0.072, 0.057, 0.090)
+    summary["repair_verdict"] = repair_verdict(initial, summary["repaired"])
+    console = Console(record=True, width=200)
+    print_summary(console, summary)
+    text = console.export_text()
+    assert "repair: better" in text and "warning" not in text

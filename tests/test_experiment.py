@@ -11,6 +11,7 @@ from hardware_export import read_failure_set, read_policy
 from pipeline.cli import main
 from pipeline.config import load_config
 from pipeline.coordinator import run_experiment
+from radium_core.evaluation import repair_verdict
 
 SMALL = ["executor=local", "rounds=4", "steps_per_round=3", "chains=4", "quench_rounds=1",
          "evaluation.test_set_size=64", "output.progress=false"]
@@ -42,6 +43,7 @@ def test_run_folder_and_summary(small_run):
     assert summary["config"]["rounds"] == 4 and summary["seed"] == 0
     assert summary["versions"]["jax"] and summary["versions"]["mlflow"]
     assert summary["wall_time_seconds"] > 0
+    assert summary["repair_verdict"] == repair_verdict(summary["initial"], summary["repaired"])
     assert not list(run_dir.glob(".*tmp"))
 
 
@@ -62,6 +64,7 @@ def test_mlflow_run_has_params_metrics_artifacts(small_run):
     client = MlflowClient(tracking_uri=f"sqlite:///{root / 'mlflow.db'}")
     run = client.get_run(mlflow_info["run_id"])
     assert run.info.status == "FINISHED"
+    assert run.data.tags["repair_verdict"] == result.summary["repair_verdict"]["verdict"]
     assert run.data.params["repair.step_size"] == "1e-06" and run.data.params["chains"] == "4"
     tau = client.get_metric_history(run.info.run_id, "tau")
     assert [m.step for m in tau] == [1, 2, 3, 4]
