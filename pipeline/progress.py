@@ -64,8 +64,8 @@ def print_summary(console: Console, summary: Mapping[str, Any]) -> None:
     verdict = summary.get("repair_verdict")
     if verdict and verdict["verdict"] == "worse":
         console.print("[bold red]warning: the repaired policy fails more often than the initial one "
-                      "on the test set (95% intervals disjoint); do not deploy it without a look at "
-                      "the repair settings (docs/vision.md, grasp and drone repair)[/]")
+                      "on the test set (95% intervals disjoint); look at the repair settings "
+                      "(repair.step_size, repair.potential_scale) before you deploy it[/]")
     elif verdict:
         console.print(f"repair: {verdict['verdict']} (95% intervals of the test failure rate "
                       f"{'disjoint' if verdict['verdict'] == 'better' else 'overlap'})")

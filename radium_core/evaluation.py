@@ -96,9 +96,6 @@ def cost_statistics(costs: Array, failure_level: float) -> CostStatistics:
     )
 
 
-REPAIR_VERDICTS = ("better", "worse", "unclear")
-
-
 def repair_verdict(initial: Mapping[str, Any], repaired: Mapping[str, Any]) -> dict[str, Any]:
     """Did the repair change the test failure rate? initial, repaired: {"failure_rate": p,
     "failure_rate_ci": (low, high)} (host floats); "better" / "worse" where the two 95% intervals
