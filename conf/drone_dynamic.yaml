@@ -5,6 +5,9 @@
 # no quenching. The run script drone_landing/run_repair_experiments_dynamic.sh (5 x 5, --moving_obstacles) has 5 x 5 with
 # step 1e-2 for both and no clip. J* = 6.5 is the task's failure_level. Tempering: the research
 # drone schedule is 1 - exp(-40 (t + 0.3)); our loop has no offset, so alpha = 40 alone.
+# A short run (rounds=2 steps_per_round=3 chains=3, seed 0) with these settings made the policy
+# worse, 13.3 % -> 36.6 %; with the AV tasks' scaling ARGS="repair.potential_scale=83619
+# repair.step_size=2e-5" (L x #theta, L = 1) it did not: 13.3 % -> 13.7 % (docs/vision.md).
 task: drone_dynamic
 method: r1            # r1 | r0 | gd_a | gd_r | l2c (| ula)
 seed: 0
