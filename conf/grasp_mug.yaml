@@ -12,8 +12,9 @@
 # this 2-core machine under load (jit, after a 4-9 s / 23-30 s compile); a round costs
 # 2 x 5 chains x 10 steps gradient rollouts (~6 s); a 1000-sample test evaluation costs 1000
 # forward rollouts (~15 s), so test_every 1 is affordable (5 evaluations).
-# With these (the research) settings the repair wrecks the U-Net: 21 % -> 100 % failures; no
-# setting tried repairs the mug (30-41 % after; docs/vision.md, grasp repair settings).
+# With these (the research) settings the repair wrecks the U-Net: 21 % -> 100 % failures. No
+# setting tried repairs the mug; ARGS="chains=15 repair.potential_scale=2662470
+# repair.step_size=2e-6" at least holds it (21 % -> 19-20 %, two seeds; docs/vision.md).
 # Override: `make experiment TASK=grasp_mug ARGS="rounds=2 evaluation.test_set_size=50"`.
 task: grasp_mug
 method: r1            # r1 | r0 | gd_a | gd_r | l2c (| ula)
