@@ -22,6 +22,7 @@ repair:               # theta: CNN policy weights (83,619)
   step_size: 2.0e-4
   grad_clip: 1.0
   potential_scale: 10.0
+  prior_weight: 1.0          # w on the block-mean prior around theta0: research dp_logprior_scale = w^-1/2 = 1
 predict:              # phi: tree xy (m), tree velocities (m/s), wind (m/s)
   step_size: 1.0e-2
   grad_clip: 1.0

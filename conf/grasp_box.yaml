@@ -30,6 +30,7 @@ repair:               # theta: the U-Net's weights
   step_size: 1.0e-3
   grad_clip: 1.0
   potential_scale: 10.0      # L_dp = L = 10
+  prior_weight: 1.0          # w on the block-mean prior around theta0: research dp_logprior_scale = w^-1/2 = 1
 predict:              # phi: object x, y (m), rotation (rad), distractor y (m)
   step_size: 1.0e-3
   grad_clip: 1.0

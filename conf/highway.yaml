@@ -25,6 +25,7 @@ repair:               # theta: the CNN policy's weights
   step_size: 2.0e-5
   grad_clip: 1.0
   potential_scale: 53123.0   # L * #theta, L = 1
+  prior_weight: 1.0          # w on the block-mean prior around theta0: research dp_logprior_scale = w^-1/2 = 1
 predict:              # phi: the other cars' waypoint offsets (m)
   step_size: 1.0e-2
   grad_clip: 1.0

@@ -23,6 +23,7 @@ repair:               # theta: plan (m) + depth-MLP weights
   step_size: 1.0e-3
   grad_clip: 1.0
   potential_scale: 10.0      # L_dp = 10 L, L = 1
+  prior_weight: 1.0          # w on the block-mean prior around theta0: research dp_logprior_scale = w^-1/2 = 1
 predict:              # phi: the other cars' waypoint offsets (m)
   step_size: 1.0e-3
   grad_clip: 1.0

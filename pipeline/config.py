@@ -41,11 +41,15 @@ class SamplerConfig:
     step_size: float = 1e-3
     grad_clip: float = math.inf  # clip the gradient norm at grad_clip * |noise|
     potential_scale: float = 1.0  # L in -L * elu(...)
+    # w in w * log prior + tau * potential (1: the paper). On the vision tasks' block-mean Gaussian
+    # prior around theta0 (scale 1), w = 1 / s^2 is the research code's dp_logprior_scale s.
+    prior_weight: float = 1.0
 
     def validate(self, prefix: str) -> None:
         _positive(f"{prefix}.step_size", self.step_size)
         _positive(f"{prefix}.grad_clip", self.grad_clip, allow_inf=True)
         _positive(f"{prefix}.potential_scale", self.potential_scale)
+        _positive(f"{prefix}.prior_weight", self.prior_weight)
 
 
 @dataclass(frozen=True)

@@ -44,6 +44,7 @@ def round_settings(config: ExperimentConfig):
     def make(section):
         return RoundSettings(steps_per_round=config.steps_per_round, step_size=section.step_size,
                              grad_clip=section.grad_clip, potential_scale=section.potential_scale,
+                             prior_weight=section.prior_weight,
                              perturbation_stddev=config.l2c.perturbation_stddev,
                              baseline_update_rate=config.l2c.baseline_update_rate)
 

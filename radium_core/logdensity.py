@@ -47,34 +47,34 @@ def pairwise_costs(problem: Any, thetas: Array, phis: Array) -> Array:
     return problem.cost_batch(theta_pairs, phi_pairs).reshape(num_thetas, num_phis)
 
 
-def make_repair_logdensity(problem: Any, phis: Array, tau: float | Array,
-                           scale: float) -> PopulationLogdensity:
+def make_repair_logdensity(problem: Any, phis: Array, tau: float | Array, scale: float,
+                           prior_weight: float | Array = 1.0) -> PopulationLogdensity:
     """Tempered repair posterior over policies, against the failure population `phis: (n, dp)`.
 
-    fn(thetas: (c, dt)) -> (c,) = log p_theta0(theta_i) + tau * mean_j repair_potential(J(theta_i, phi_j));
-    tau multiplies only the potential, never the prior.
+    fn(thetas: (c, dt)) -> (c,) = w * log p_theta0(theta_i) + tau * mean_j repair_potential(J(theta_i, phi_j));
+    tau multiplies only the potential, never the prior; w = prior_weight (1: the paper's posterior).
     """
 
     def repair_logdensity(thetas: Array) -> Array:
         costs = pairwise_costs(problem, thetas, phis)  # (c, n)
         potential = repair_potential(costs, problem.failure_level, scale).mean(axis=1)
-        return jax.vmap(problem.theta_logprior)(thetas) + tau * potential
+        return prior_weight * jax.vmap(problem.theta_logprior)(thetas) + tau * potential
 
     return repair_logdensity
 
 
-def make_failure_logdensity(problem: Any, thetas: Array, tau: float | Array,
-                            scale: float) -> PopulationLogdensity:
+def make_failure_logdensity(problem: Any, thetas: Array, tau: float | Array, scale: float,
+                            prior_weight: float | Array = 1.0) -> PopulationLogdensity:
     """Tempered failure posterior over environments, attacking the policy population `thetas: (n, dt)`.
 
-    fn(phis: (c, dp)) -> (c,) = log p_phi0(phi_i) + tau * mean_j failure_potential(J(theta_j, phi_i));
-    tau multiplies only the potential, never the prior.
+    fn(phis: (c, dp)) -> (c,) = w * log p_phi0(phi_i) + tau * mean_j failure_potential(J(theta_j, phi_i));
+    tau multiplies only the potential, never the prior; w = prior_weight (1: the paper's posterior).
     """
 
     def failure_logdensity(phis: Array) -> Array:
         costs = pairwise_costs(problem, thetas, phis)  # (n, c)
         potential = failure_potential(costs, problem.failure_level, scale).mean(axis=0)
-        return jax.vmap(problem.phi_logprior)(phis) + tau * potential
+        return prior_weight * jax.vmap(problem.phi_logprior)(phis) + tau * potential
 
     return failure_logdensity
 

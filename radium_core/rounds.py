@@ -26,6 +26,7 @@ class RoundSettings(NamedTuple):
     step_size: float
     grad_clip: float = float("inf")  # clip relative to the noise norm (samplers.clip_to_norm)
     potential_scale: float = 1.0  # L in -L * elu(...)
+    prior_weight: float = 1.0  # w in w * log prior (vision tasks: w = 1 / dp_logprior_scale^2)
     perturbation_stddev: float = 0.1  # REINFORCE sigma
     baseline_update_rate: float = 0.5  # REINFORCE beta
 
@@ -84,7 +85,8 @@ def make_population_update(problem: Any, method: Method, settings: RoundSettings
         raise ValueError(f"unknown kernel {method.kernel!r}; allowed: 'langevin', 'reinforce'")
 
     def update(keys: Array, positions: Array, others: Array, tau, stochastic) -> tuple[Array, Array, PopulationInfo]:
-        logdensity_fn = make_logdensity(problem, others, tau, settings.potential_scale)
+        logdensity_fn = make_logdensity(problem, others, tau, settings.potential_scale,
+                                         settings.prior_weight)
         stochastic = jnp.logical_and(stochastic, method.use_noise)
         state = init_state(positions, logdensity_fn)
 
@@ -146,7 +148,6 @@ def make_radium(problem: Any, method: Method, settings_repair: RoundSettings, se
     """
     repair_update = make_population_update(problem, method, settings_repair, keys_lib.REPAIR)
     predict_update = make_population_update(problem, method, settings_predict, keys_lib.PREDICT)
-    scale_repair, scale_predict = settings_repair.potential_scale, settings_predict.potential_scale
 
     rounds = jnp.arange(1, num_rounds + 1)
     # (2, N, 2): per population and round, computed once here; chain indices are folded in by `run`.
@@ -170,13 +171,15 @@ def make_radium(problem: Any, method: Method, settings_repair: RoundSettings, se
             if method.repair:
                 thetas, theta_ld, repair_info = repair_update(round_repair_keys, thetas, phis, tau, repair_stochastic)
             else:
-                theta_ld = make_repair_logdensity(problem, phis, tau, scale_repair)(thetas)
+                theta_ld = make_repair_logdensity(problem, phis, tau, settings_repair.potential_scale,
+                                                  settings_repair.prior_weight)(thetas)
                 repair_info = _idle_info(theta_ld)
 
             if method.predict:
                 phis, phi_ld, predict_info = predict_update(round_predict_keys, phis, thetas, tau, predict_stochastic)
             else:
-                phi_ld = make_failure_logdensity(problem, thetas, tau, scale_predict)(phis)
+                phi_ld = make_failure_logdensity(problem, thetas, tau, settings_predict.potential_scale,
+                                                 settings_predict.prior_weight)(phis)
                 predict_info = _idle_info(phi_ld)
 
             outputs = (thetas, phis, theta_ld, phi_ld, repair_info, predict_info, tau,

@@ -44,6 +44,7 @@ def test_overrides_and_types():
     (["repair.step_size=inf"], "repair.step_size must be > 0, finite"),
     (["tempering_alpha=.inf"], "tempering_alpha must be > 0, finite"),
     (["l2c.perturbation_stddev=inf"], "l2c.perturbation_stddev must be > 0, finite"),
+    (["repair.prior_weight=0"], "repair.prior_weight must be > 0, finite"),
     (["seed=4294967296"], "seed must be an integer in [0, 2**32 - 1]"),
     (["task=power57"], "task 'power57' has its own settings in power57.yaml"),
 ])
@@ -71,3 +72,9 @@ def test_yaml_file_errors(tmp_path):
 def test_non_quenching_method_ignores_quench_rounds():
     c = load_config("power57", ["method=r0", "rounds=5"])  # the README's example
     assert c.rounds == 5 and c.quench_rounds == 20
+
+
+def test_prior_weight_reaches_the_round_settings_of_its_population_only():
+    from pipeline.coordinator import round_settings
+    settings = round_settings(load_config("power14", ["repair.prior_weight=1e4"]))
+    assert settings["repair"].prior_weight == 1e4 and settings["predict"].prior_weight == 1.0

@@ -161,6 +161,22 @@ def test_block_mean_prior_peaks_at_theta0():
     np.testing.assert_allclose(at0 - moved, 0.5 * 0.5, rtol=1e-5)  # block b's mean, halved
 
 
+def test_prior_weight_one_over_s_squared_is_the_research_dp_logprior_scale_s():
+    # repair.prior_weight w on the scale-1 block-mean prior differs from scale s = w^-1/2 by a
+    # constant only, so MH ratios and gradients are the research code's dp_logprior_scale = s
+    layout = ParamLayout((("a", (3,)), ("b", (1,))))
+    theta0 = jnp.array([1.0, 2.0, 3.0, 4.0])
+    thetas = theta0 + 0.3 * jax.random.normal(jax.random.PRNGKey(0), (5, 4))
+    s = 0.1  # float32: theta - theta0 large enough that the scale-1 differences are not rounding
+
+    def relative(scale):  # log-density at each theta minus its value at theta0
+        logpdf = jax.vmap(lambda th: block_mean_gaussian_logpdf(th, theta0, layout, scale))
+        return np.asarray(logpdf(thetas) - logpdf(theta0[None])[0])
+
+    np.testing.assert_allclose(relative(s), relative(1.0) / s**2, rtol=1e-4)
+    assert np.min(-relative(s)) > 1.0  # the thetas sit well inside the prior's slope
+
+
 def test_bicycle_straight_line_and_clipping():
     car = Bicycle()
     s = jnp.array([0.0, 0.0, 0.0, 10.0])

@@ -93,6 +93,17 @@ def test_population_logdensities_equal_a_hand_loop_over_pairs():
                                -0.5 * np.sum(t**2, 1), rtol=1e-6)
 
 
+def test_prior_weight_scales_the_prior_only():
+    thetas, phis = grid()
+    tau, scale, weight = 0.7, 2.0, 5.0
+    for make, x, other, prior in ((logdensity.make_repair_logdensity, thetas, phis, PROBLEM.theta_logprior),
+                                  (logdensity.make_failure_logdensity, phis, thetas, PROBLEM.phi_logprior)):
+        plain = make(PROBLEM, other, tau, scale)(x)
+        weighted = make(PROBLEM, other, tau, scale, weight)(x)
+        log_prior = jax.vmap(prior)(x)
+        np.testing.assert_allclose(weighted - plain, (weight - 1.0) * log_prior, rtol=1e-5, atol=1e-5)
+
+
 def test_the_grid_is_one_cost_batch_call():
     thetas, phis = grid()
     problem = CountingProblem()
