@@ -15,6 +15,8 @@
 # With these (the research) settings the repair wrecks the U-Net: 21 % -> 100 % failures. No
 # setting tried repairs the mug; ARGS="chains=15 repair.potential_scale=2662470
 # repair.step_size=2e-6" at least holds it (21 % -> 19-20 %, two seeds; docs/vision.md).
+# Also tried, none repairs: repair.prior_weight 1e4-1e6, chains=30, predict.potential_scale
+# 1e3-1e4 (docs/vision.md, "Three more knobs on the mug").
 # Override: `make experiment TASK=grasp_mug ARGS="rounds=2 evaluation.test_set_size=50"`.
 task: grasp_mug
 method: r1            # r1 | r0 | gd_a | gd_r | l2c (| ula)
