@@ -17,7 +17,8 @@ import numpy as np
 
 from radium_core import keys as chain_keys
 from radium_core.methods import Method
-from radium_core.rounds import RoundSettings, make_population_update
+from radium_core.rounds import (RoundSettings, SamplerNumbers, make_parametric_population_update,
+                                sampler_numbers)
 
 POPULATIONS = {"repair": chain_keys.REPAIR, "predict": chain_keys.PREDICT}
 
@@ -94,24 +95,47 @@ def _task_with_jitted_cost_batch(task_name: str):
 
 
 @functools.lru_cache(maxsize=32)
-def _jitted_update(task_name: str, method: Method, settings: RoundSettings, population: int):
+def _jitted_update(task_name: str, method: Method, steps_per_round: int, population: int):
     import jax
 
     problem = _task_with_jitted_cost_batch(task_name)
-    return jax.jit(make_population_update(problem, method, settings, population))
+    return jax.jit(make_parametric_population_update(problem, method, steps_per_round, population))
 
 
-def jitted_population_update(problem, method: Method, settings: RoundSettings, population: int):
-    """jax.jit(make_population_update(...)), shared by every run in this process for a registered task
-    (so repeated runs, e.g. tests or sweeps, trace and compile once)."""
+@dataclass(frozen=True)
+class PopulationUpdate:
+    """A jitted parametric population update and the sampler numbers it runs with.
+
+    `update(keys, positions, others, tau, stochastic)` as radium_core's; the numbers travel as
+    float32 arguments, so another step size or scale reuses the compiled kernel (and the
+    persistent compilation cache) instead of compiling anew.
+    """
+
+    jitted: object  # jax.jit of make_parametric_population_update(...)
+    numbers: SamplerNumbers  # () float32 arrays (arrays, not scalars: pipeline.compile keys them by shape)
+
+    def arguments(self, keys, positions, others, tau, stochastic) -> tuple:
+        return (keys, positions, others, tau, stochastic, self.numbers)
+
+    def __call__(self, keys, positions, others, tau, stochastic):
+        return self.jitted(*self.arguments(keys, positions, others, tau, stochastic))
+
+
+def jitted_population_update(problem, method: Method, settings: RoundSettings,
+                             population: int) -> PopulationUpdate:
+    """The population update for `settings`, jitted once per (task, method, K, population) and
+    shared by every run in this process for a registered task (tests and sweeps trace once)."""
     from envs import make_task
     from envs.registry import task_names
 
+    numbers = SamplerNumbers(*(np.asarray(v, np.float32) for v in sampler_numbers(settings)))
     if getattr(problem, "name", None) in task_names() and make_task(problem.name) is problem:
-        return _jitted_update(problem.name, method, settings, population)
+        return PopulationUpdate(_jitted_update(problem.name, method, settings.steps_per_round,
+                                               population), numbers)
     import jax
 
-    return jax.jit(make_population_update(with_jitted_cost_batch(problem), method, settings, population))
+    return PopulationUpdate(jax.jit(make_parametric_population_update(
+        with_jitted_cost_batch(problem), method, settings.steps_per_round, population)), numbers)
 
 
 class LocalExecutor:
@@ -140,7 +164,8 @@ class LocalExecutor:
             positions = self._positions[name]
             keys = chain_keys.chain_round_keys(self._seed, POPULATIONS[name],
                                                np.arange(positions.shape[0]), 1)
-            jobs[name] = (update, (keys, positions, others[name], np.float32(1.0), np.bool_(True)))
+            jobs[name] = (update.jitted, update.arguments(keys, positions, others[name],
+                                                          np.float32(1.0), np.bool_(True)))
         futures = compile_in_background(jobs)
         self._updates = {name: future.result() for name, future in futures.items()}
 
@@ -156,7 +181,8 @@ class LocalExecutor:
         positions = self._positions[population]
         keys = round_keys(self._seed, POPULATIONS[population], np.arange(positions.shape[0]),
                           round_index)
-        args = (keys, positions, np.asarray(others, np.float32), np.float32(tau), np.bool_(stochastic))
+        args = self._jitted[population].arguments(keys, positions, np.asarray(others, np.float32),
+                                                  np.float32(tau), np.bool_(stochastic))
 
         def run():
             start = time.perf_counter()

@@ -9,8 +9,9 @@ from radium_core.keys import PREDICT, REPAIR, InitKeys, chain_round_keys, init_k
 from radium_core.logdensity import (failure_potential, make_failure_logdensity, make_repair_logdensity,
                                     repair_potential)
 from radium_core.methods import METHODS, Method, get_method
-from radium_core.rounds import (PopulationInfo, RadiumTrace, RoundSchedule, RoundSettings, final_failures,
-                                final_policy, make_population_update, make_radium, round_schedule,
+from radium_core.rounds import (PopulationInfo, RadiumTrace, RoundSchedule, RoundSettings, SamplerNumbers,
+                                final_failures, final_policy, make_parametric_population_update,
+                                make_population_update, make_radium, round_schedule, sampler_numbers,
                                 select_final_policy)
 from radium_core.samplers import SamplerState, StepInfo
 from radium_core.schedules import is_quench_round, tempering
@@ -21,7 +22,8 @@ __all__ = [
     "PREDICT", "REPAIR", "InitKeys", "chain_round_keys", "init_keys",
     "failure_potential", "make_failure_logdensity", "make_repair_logdensity", "repair_potential",
     "METHODS", "Method", "get_method",
-    "PopulationInfo", "RadiumTrace", "RoundSchedule", "RoundSettings", "final_failures", "final_policy",
-    "make_population_update", "make_radium", "round_schedule", "select_final_policy",
+    "PopulationInfo", "RadiumTrace", "RoundSchedule", "RoundSettings", "SamplerNumbers", "final_failures",
+    "final_policy", "make_parametric_population_update", "make_population_update", "make_radium",
+    "round_schedule", "sampler_numbers", "select_final_policy",
     "SamplerState", "StepInfo", "is_quench_round", "tempering",
 ]

@@ -1,7 +1,8 @@
 """RADIUM's rounds (paper Alg. 1): K kernel steps per population per round, repair then predict.
 
-`make_population_update` is the building block a distributed caller jits once and calls every
-round; `make_radium` chains the rounds into one pure `lax.scan` (tests, theory checks, small runs).
+`make_parametric_population_update` is the building block a distributed caller jits once and calls
+every round (`make_population_update`: the same with the settings as constants); `make_radium`
+chains the rounds into one pure `lax.scan` (tests, theory checks, small runs).
 """
 
 from __future__ import annotations
@@ -55,14 +56,29 @@ class RadiumTrace(NamedTuple):
     repaired: Array  # () bool: whether the method updates thetas (for final_policy)
 
 
-def make_population_update(problem: Any, method: Method, settings: RoundSettings, population: int) -> Callable:
-    """Build `update(keys: (c, 2), positions: (c, d), others: (n, d_other), tau, stochastic)`.
+class SamplerNumbers(NamedTuple):
+    """The numeric fields of RoundSettings, as a pytree a jitted update can take as an argument:
+    then one compile serves every step size, clip, scale and prior weight (scalars or () arrays)."""
 
-    Returns `(positions (c, d), logdensity (c,), PopulationInfo)`. Re-initialises the sampler
-    against this round's target, then runs K steps in a lax.scan. `stochastic` is the caller's
-    "not quenched" flag and is AND-ed with `method.use_noise`; tau and stochastic may be traced,
-    so one jit of `update` serves every round. Chain i's result depends only on keys[i], positions[i]
-    and `others`, so chains can be split across workers freely.
+    step_size: Any
+    grad_clip: Any
+    potential_scale: Any
+    prior_weight: Any
+    perturbation_stddev: Any
+    baseline_update_rate: Any
+
+
+def sampler_numbers(settings: RoundSettings) -> SamplerNumbers:
+    """settings' numeric fields (Python floats; a jitted caller passes them as float32 arrays)."""
+    return SamplerNumbers(*(getattr(settings, name) for name in SamplerNumbers._fields))
+
+
+def make_parametric_population_update(problem: Any, method: Method, steps_per_round: int,
+                                      population: int) -> Callable:
+    """Build `update(keys, positions, others, tau, stochastic, numbers: SamplerNumbers)`.
+
+    The same update as `make_population_update`, with the sampler's numbers an argument rather
+    than constants, so a caller that jits it compiles once for all of them (the pipeline does).
     """
     if population == keys_lib.REPAIR:
         make_logdensity = make_repair_logdensity
@@ -70,29 +86,28 @@ def make_population_update(problem: Any, method: Method, settings: RoundSettings
         make_logdensity = make_failure_logdensity
     else:
         raise ValueError(f"population must be REPAIR ({keys_lib.REPAIR}) or PREDICT ({keys_lib.PREDICT})")
-
-    if method.kernel == "reinforce":
-        kernel = reinforce.build_kernel(settings.perturbation_stddev, settings.baseline_update_rate)
-
-        def init_state(positions, logdensity_fn):
-            return reinforce.init(positions, logdensity_fn)
-    elif method.kernel == "langevin":
-        kernel = samplers.build_kernel(method.use_gradients, method.use_mh, settings.grad_clip)
-
-        def init_state(positions, logdensity_fn):
-            return samplers.init(positions, logdensity_fn, settings.grad_clip, method.use_gradients)
-    else:
+    if method.kernel not in ("reinforce", "langevin"):
         raise ValueError(f"unknown kernel {method.kernel!r}; allowed: 'langevin', 'reinforce'")
 
-    def update(keys: Array, positions: Array, others: Array, tau, stochastic) -> tuple[Array, Array, PopulationInfo]:
-        logdensity_fn = make_logdensity(problem, others, tau, settings.potential_scale,
-                                         settings.prior_weight)
+    def update(keys: Array, positions: Array, others: Array, tau, stochastic,
+               numbers: SamplerNumbers) -> tuple[Array, Array, PopulationInfo]:
+        if method.kernel == "reinforce":
+            kernel = reinforce.build_kernel(numbers.perturbation_stddev, numbers.baseline_update_rate)
+            init_state = reinforce.init
+        else:
+            kernel = samplers.build_kernel(method.use_gradients, method.use_mh, numbers.grad_clip)
+
+            def init_state(positions, logdensity_fn):
+                return samplers.init(positions, logdensity_fn, numbers.grad_clip, method.use_gradients)
+
+        logdensity_fn = make_logdensity(problem, others, tau, numbers.potential_scale,
+                                        numbers.prior_weight)
         stochastic = jnp.logical_and(stochastic, method.use_noise)
         state = init_state(positions, logdensity_fn)
 
         def one_step(carry, keys_now):
             state, accept_sum, nan_count = carry
-            state, info = kernel(keys_now, state, logdensity_fn, settings.step_size, stochastic)
+            state, info = kernel(keys_now, state, logdensity_fn, numbers.step_size, stochastic)
             # the accept rate counts accepted moves (reference: num_accepts / num_steps), not mean alpha
             carry = (state, accept_sum + info.is_accepted.astype(accept_sum.dtype),
                      nan_count + info.is_nan.astype(jnp.int32))
@@ -101,13 +116,32 @@ def make_population_update(problem: Any, method: Method, settings: RoundSettings
         num_chains = positions.shape[0]
         carry0 = (state, jnp.zeros(num_chains, positions.dtype), jnp.zeros(num_chains, jnp.int32))
         (state, accept_sum, nan_count), grad_norms = jax.lax.scan(
-            one_step, carry0, keys_lib.step_keys(keys, settings.steps_per_round))
-        grad_norm = grad_norms[-1] if settings.steps_per_round > 0 else jnp.zeros(num_chains, positions.dtype)
-        info = PopulationInfo(accept_sum / max(settings.steps_per_round, 1), nan_count, grad_norm,
+            one_step, carry0, keys_lib.step_keys(keys, steps_per_round))
+        grad_norm = grad_norms[-1] if steps_per_round > 0 else jnp.zeros(num_chains, positions.dtype)
+        info = PopulationInfo(accept_sum / max(steps_per_round, 1), nan_count, grad_norm,
                               state.logdensity)
         return state.position, state.logdensity, info
 
     return update
+
+
+def make_population_update(problem: Any, method: Method, settings: RoundSettings, population: int) -> Callable:
+    """Build `update(keys: (c, 2), positions: (c, d), others: (n, d_other), tau, stochastic)`.
+
+    Returns `(positions (c, d), logdensity (c,), PopulationInfo)`. Re-initialises the sampler
+    against this round's target, then runs K steps in a lax.scan. `stochastic` is the caller's
+    "not quenched" flag and is AND-ed with `method.use_noise`; tau and stochastic may be traced,
+    so one jit of `update` serves every round. Chain i's result depends only on keys[i], positions[i]
+    and `others`, so chains can be split across workers freely. settings' numbers are constants
+    here; `make_parametric_population_update` takes them as an argument instead.
+    """
+    update = make_parametric_population_update(problem, method, settings.steps_per_round, population)
+    numbers = sampler_numbers(settings)
+
+    def update_with_settings(keys: Array, positions: Array, others: Array, tau, stochastic):
+        return update(keys, positions, others, tau, stochastic, numbers)
+
+    return update_with_settings
 
 
 class RoundSchedule(NamedTuple):

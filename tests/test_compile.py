@@ -51,3 +51,30 @@ def test_a_static_scalar_is_part_of_the_cached_kernel():
     below = compiled(stats, np.zeros(8, np.float32), 0.5)(costs)
     above = compiled(stats, np.zeros(8, np.float32), 2.0)(costs)
     assert float(below.failure_rate) == 1.0 and float(above.failure_rate) == 0.0
+
+
+def test_a_new_step_size_or_scale_reuses_the_compiled_population_update():
+    """Tuning a run (repair.step_size, potential_scale, prior_weight) must not recompile its
+    kernels: the sampler numbers are arguments, so the executor's jitted update and its compiled
+    executable are the same for every value."""
+    from pipeline.compile import compiled
+    from pipeline.executor import jitted_population_update
+    from radium_core import keys, methods
+    from radium_core.rounds import RoundSettings
+    from envs import make_task
+    from toy_task import register_toy_task
+
+    task = make_task(register_toy_task())
+    method = methods.get_method("r1")
+    first = jitted_population_update(task, method, RoundSettings(steps_per_round=2, step_size=0.1),
+                                     keys.REPAIR)
+    second = jitted_population_update(task, method, RoundSettings(
+        steps_per_round=2, step_size=0.01, potential_scale=7.0, prior_weight=3.0), keys.REPAIR)
+    assert first.jitted is second.jitted and first.numbers != second.numbers
+    chain_keys = keys.chain_round_keys(0, keys.REPAIR, np.arange(3), 1)
+    thetas, phis = np.zeros((3, 3), np.float32), np.ones((2, 3), np.float32)
+    runs = [update.arguments(chain_keys, thetas, phis, np.float32(1.0), np.bool_(True))
+            for update in (first, second)]
+    assert compiled(first.jitted, *runs[0]) is compiled(second.jitted, *runs[1])
+    moved = [np.asarray(update(*run[:5])[0]) for update, run in zip((first, second), runs)]
+    assert not np.allclose(moved[0], moved[1])

@@ -239,6 +239,30 @@ def test_population_update_splits_across_workers_and_compiles_once():
     np.testing.assert_array_equal(np.asarray(quenched[2].acceptance_rate), 1.0)  # noise-free: all taken
 
 
+@pytest.mark.parametrize("name", ["r1", "l2c"])
+def test_the_parametric_update_takes_the_sampler_numbers_as_arguments_and_compiles_once(name):
+    """The pipeline's kernels: another step size, clip, scale or prior weight must not recompile,
+    and must give what the update with those numbers as constants gives."""
+    method = methods.get_method(name)
+    update = fast_jit(rounds.make_parametric_population_update(PROBLEM, method, SETTINGS.steps_per_round,
+                                                               keys_lib.REPAIR))
+    thetas, phis = (jax.random.normal(jax.random.PRNGKey(i), (RADIUM_N, 2)) for i in (8, 9))
+    keys = keys_lib.chain_round_keys(0, keys_lib.REPAIR, jnp.arange(RADIUM_N), 1)
+    other = SETTINGS._replace(step_size=0.01, grad_clip=float("inf"), potential_scale=5.0, prior_weight=3.0,
+                              perturbation_stddev=0.3, baseline_update_rate=0.9)
+    results = []
+    for settings in (SETTINGS, other):
+        numbers = rounds.SamplerNumbers(*(np.float32(v) for v in rounds.sampler_numbers(settings)))
+        got = update(keys, thetas, phis, 0.5, True, numbers)
+        want = fast_jit(rounds.make_population_update(PROBLEM, method, settings, keys_lib.REPAIR))(
+            keys, thetas, phis, 0.5, True)
+        for leaf_got, leaf_want in zip(jax.tree.leaves(got), jax.tree.leaves(want)):
+            np.testing.assert_allclose(np.asarray(leaf_got), np.asarray(leaf_want), rtol=1e-5, atol=1e-6)
+        results.append(np.asarray(got[0]))
+    assert update._cache_size() == 1
+    assert not np.allclose(results[0], results[1])
+
+
 def test_reinforce_update_ignores_the_quench_flag():
     update = fast_jit(rounds.make_population_update(PROBLEM, methods.get_method("l2c"), SETTINGS, keys_lib.PREDICT))
     thetas, phis = (jax.random.normal(jax.random.PRNGKey(i), (RADIUM_N, 2)) for i in (6, 7))
