@@ -7,7 +7,8 @@
 # drone schedule is 1 - exp(-40 (t + 0.3)); our loop has no offset, so alpha = 40 alone.
 # A short run (rounds=2 steps_per_round=3 chains=3, seed 0) with these settings made the policy
 # worse, 21.3 % -> 34.8 %; with the AV tasks' scaling ARGS="repair.potential_scale=83619
-# repair.step_size=2e-5" (L x #theta, L = 1) it did not: 21.3 % -> 19.8 % (docs/vision.md).
+# repair.step_size=2e-5" (L x #theta, L = 1) it did not: 21.3 % -> 19.8 %. At the full budget
+# below, that override repairs it: 21.3 % -> 8.1 % [6.5, 10.0] (75 min here; docs/vision.md).
 task: drone_static
 method: r1            # r1 | r0 | gd_a | gd_r | l2c (| ula)
 seed: 0
