@@ -34,6 +34,36 @@ def test_layout_round_trip_and_errors():
         layout.flatten({"a": parts["a"]})
 
 
+def test_unflatten_reverse_pass_is_one_concatenation_with_the_slices_gradient():
+    # the custom reverse pass of envs.policies.layout.split_flat: the same floats as JAX's own
+    # transpose of the slices (pads added up), batched and not, in one concatenation
+    layout = ParamLayout((("a", (2, 3)), ("b", (4,)), ("c", (5,)), ("d", (1,))))
+
+    def loss(flat, unflatten):
+        p = unflatten(flat)
+        return jnp.sum(jnp.sin(p["a"]) * 3.0) + jnp.sum(p["b"] ** 2) + jnp.sum(p["d"])  # "c" unused
+
+    def by_slices(flat):
+        lead = flat.shape[:-1]
+        return {n: flat[..., o:o + k].reshape(lead + s)
+                for (n, s), o, k in zip(layout.entries, layout.offsets, layout.sizes)}
+
+    flat = jax.random.normal(jax.random.PRNGKey(3), (16,))
+    for f in (flat, jnp.stack([flat, 2.0 * flat])):
+        total = (lambda u: lambda x: jnp.sum(jax.vmap(lambda r: loss(r, u))(x))) if f.ndim == 2 \
+            else (lambda u: lambda x: loss(x, u))
+        got = jax.jit(jax.grad(total(layout.unflatten)))(f)
+        want = jax.jit(jax.grad(total(by_slices)))(f)
+        np.testing.assert_array_equal(got, want)
+        assert not np.any(np.asarray(got)[..., 10:15])  # the unused entry's gradient is zero
+    backward = str(jax.make_jaxpr(jax.grad(lambda x: loss(x, layout.unflatten)))(flat))
+    assert backward.count("concatenate") == 1 and " pad" not in backward
+    # JAX's own transpose: one zero-padded full-length vector per used piece
+    assert str(jax.make_jaxpr(jax.grad(lambda x: loss(x, by_slices)))(flat)).count(" pad") == 3
+    host = layout.unflatten(np.arange(16.0, dtype=np.float32))  # exports: numpy in, numpy out
+    assert isinstance(host["a"], np.ndarray) and float(host["d"][0]) == 15.0
+
+
 def test_conv_matches_direct_sum():
     x = jax.random.normal(jax.random.PRNGKey(0), (5, 6, 2))
     w = jax.random.normal(jax.random.PRNGKey(1), (3, 3, 2, 4))
