@@ -14,7 +14,6 @@ from __future__ import annotations
 import argparse
 import os
 import sys
-import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -73,14 +72,10 @@ def main() -> int:
     parser.add_argument("--repeats", type=int, default=5)
     parser.add_argument("--pinned", action="store_true", help=argparse.SUPPRESS)
     args = parser.parse_args()
-    if not args.pinned:  # one single-threaded process on one core, as one chain actor
-        from bench_vision import rerun_pinned
+    from bench_vision import pinned_or_rerun, write_pinned_results
 
-        return rerun_pinned(__file__)
-    from bench_vision import write_results
-    from pipeline.runtime import configure_jax
-
-    configure_jax()
+    if (status := pinned_or_rerun(__file__, args.pinned)) is not None:
+        return status  # the pinned rerun's
     load = os.getloadavg()
     results = {}
     for name in args.tasks.split(","):
@@ -90,10 +85,7 @@ def main() -> int:
             f"({r[k]['ratio_per_policy_to_flat']:.2f}x, max rel diff {r[k]['max_relative_difference']:.1e})"
             for k in ("repair_value_and_grad", "failure_value_and_grad", "evaluation_forward")), flush=True)
     path = OUT if args.tasks == TASKS else OUT.with_name(f"cost_grid_{args.tasks.replace(',', '_')}.json")
-    write_results(path, {"benchmark": "cost_grid_flat_vs_per_policy",
-                         "statistic": f"median of {args.repeats}, interleaved, one core, single-threaded XLA",
-                         "measured_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
-                         "load_average_at_start": load, "results": results})
+    write_pinned_results(path, "cost_grid_flat_vs_per_policy", args.repeats, load, results)
     return 0
 
 

@@ -128,14 +128,10 @@ def main() -> int:
     parser.add_argument("--tasks", default="grasp_box,grasp_mug")
     parser.add_argument("--pinned", action="store_true", help=argparse.SUPPRESS)
     args = parser.parse_args()
-    if not args.pinned:  # one single-threaded process on one core, as a throughput worker
-        from bench_vision import rerun_pinned
+    from bench_vision import pinned_or_rerun, write_pinned_results
 
-        return rerun_pinned(__file__)
-    from bench_vision import write_results
-    from pipeline.runtime import configure_jax
-
-    configure_jax()
+    if (status := pinned_or_rerun(__file__, args.pinned)) is not None:
+        return status  # the pinned rerun's
     load = os.getloadavg()
     gemm = gemm_rates(args.repeats)
     best = max(g["gflop_per_s"] for g in gemm.values())
@@ -152,11 +148,8 @@ def main() -> int:
               + ", ".join(f"{k} {v['forward_gflop_per_s']:.1f}" for k, v in r["layers"].items())
               + " GFLOP/s", flush=True)
     print("GEMM GFLOP/s: " + ", ".join(f"{k} {v['gflop_per_s']:.1f}" for k, v in gemm.items()))
-    write_results(OUT, {"benchmark": "grasp_time_by_part_vs_gemm_floor",
-                        "statistic": f"median of {args.repeats}, interleaved, one core, single-threaded XLA",
-                        "measured_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
-                        "load_average_at_start": load, "goals_ms": GOALS_MS,
-                        "gemm": gemm, "results": results})
+    write_pinned_results(OUT, "grasp_time_by_part_vs_gemm_floor", args.repeats, load, results,
+                         goals_ms=GOALS_MS, gemm=gemm)
     return 0
 
 

@@ -85,19 +85,14 @@ def measure() -> dict:
 
 
 def main() -> int:
-    if "--pinned" not in sys.argv:   # one single-threaded process on one core
-        from bench_vision import rerun_pinned
+    from bench_vision import pinned_or_rerun, write_pinned_results
 
-        return rerun_pinned(__file__)
-    from bench_vision import write_results
-
+    if (status := pinned_or_rerun(__file__, "--pinned" in sys.argv)) is not None:
+        return status  # the pinned rerun's
     load = os.getloadavg()
     results = measure()
-    write_results(OUT, {"benchmark": "short_axis_pairwise_distance",
-                        "statistic": f"median of {REPEATS}, interleaved, one core, single-threaded XLA",
-                        "rollouts_per_call": ROLLOUTS,
-                        "measured_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
-                        "load_average_at_start": load, "results": results})
+    write_pinned_results(OUT, "short_axis_pairwise_distance", REPEATS, load, results,
+                         rollouts_per_call=ROLLOUTS)
     return 0
 
 

@@ -13,7 +13,6 @@ from __future__ import annotations
 import argparse
 import os
 import sys
-import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -84,14 +83,10 @@ def main() -> int:
     parser.add_argument("--tasks", default="grasp_box,grasp_mug")
     parser.add_argument("--pinned", action="store_true", help=argparse.SUPPRESS)
     args = parser.parse_args()
-    if not args.pinned:  # one single-threaded process on one core, as a throughput worker
-        from bench_vision import rerun_pinned
+    from bench_vision import pinned_or_rerun, write_pinned_results
 
-        return rerun_pinned(__file__)
-    from bench_vision import write_results
-    from pipeline.runtime import configure_jax
-
-    configure_jax()
+    if (status := pinned_or_rerun(__file__, args.pinned)) is not None:
+        return status  # the pinned rerun's
     load = os.getloadavg()
     results = {}
     for name in args.tasks.split(","):
@@ -105,10 +100,7 @@ def main() -> int:
                         f"({r['ratio_now_over_before'][c]:.2f}x); " for c in BATCHED_CASES)
               + f"relative differences "
               f"J {d['J']:.1e}, dJ/dtheta {d['dJ_dtheta']:.1e}, dJ/dphi {d['dJ_dphi']:.1e}", flush=True)
-    write_results(OUT, {"benchmark": "unet_layer_impls_before_and_now",
-                        "statistic": f"median of {args.repeats}, interleaved, one core, single-threaded XLA",
-                        "measured_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
-                        "load_average_at_start": load, "results": results})
+    write_pinned_results(OUT, "unet_layer_impls_before_and_now", args.repeats, load, results)
     return 0
 
 

@@ -13,7 +13,6 @@ from __future__ import annotations
 import argparse
 import os
 import sys
-import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -72,14 +71,10 @@ def main() -> int:
     parser.add_argument("--tasks", default="grasp_box,grasp_mug,highway_car")
     parser.add_argument("--pinned", action="store_true", help=argparse.SUPPRESS)
     args = parser.parse_args()
-    if not args.pinned:  # one single-threaded process on one core, as a throughput worker
-        from bench_vision import rerun_pinned
+    from bench_vision import pinned_or_rerun, write_pinned_results
 
-        return rerun_pinned(__file__)
-    from bench_vision import write_results
-    from pipeline.runtime import configure_jax
-
-    configure_jax()
+    if (status := pinned_or_rerun(__file__, args.pinned)) is not None:
+        return status  # the pinned rerun's
     load = os.getloadavg()
     results = {}
     for name in args.tasks.split(","):
@@ -88,10 +83,7 @@ def main() -> int:
             f"{case} {r['ms']['slices_' + case]:.2f} -> {r['ms']['split_flat_' + case]:.2f} ms "
             f"({ratio:.2f}x, bit-identical {r['bit_identical'][case]})"
             for case, ratio in r["ratio_split_flat_over_slices"].items()), flush=True)
-    write_results(OUT, {"benchmark": "unflatten_reverse_pass",
-                        "statistic": f"median of {args.repeats}, interleaved, one core, single-threaded XLA",
-                        "measured_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
-                        "load_average_at_start": load, "results": results})
+    write_pinned_results(OUT, "unflatten_reverse_pass", args.repeats, load, results)
     return 0
 
 

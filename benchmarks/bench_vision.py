@@ -38,6 +38,27 @@ def rerun_pinned(script: str) -> int:
                            env=dict(os.environ, XLA_FLAGS=SINGLE_THREAD))
 
 
+def pinned_or_rerun(script: str, pinned: bool) -> int | None:
+    """For the benchmarks that time one single-threaded process on one core (a throughput worker's
+    or a chain actor's share). Not yet pinned: rerun `script` so and return its exit status.
+    Pinned: turn on the compilation cache and return None (measure in this process)."""
+    if not pinned:
+        return rerun_pinned(script)
+    from pipeline.runtime import configure_jax
+
+    configure_jax()
+    return None
+
+
+def write_pinned_results(path: Path, benchmark: str, repeats: int, load, results: dict,
+                         **fields) -> None:
+    """write_results with what every pinned benchmark records: name, statistic, time, load."""
+    write_results(path, {"benchmark": benchmark,
+                         "statistic": f"median of {repeats}, interleaved, one core, single-threaded XLA",
+                         **fields, "measured_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+                         "load_average_at_start": load, "results": results})
+
+
 def _compile(fn, args) -> float:
     """Seconds of the first call (compile, or load from the persistent cache, plus one run)."""
     import jax
