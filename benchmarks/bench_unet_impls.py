@@ -10,8 +10,6 @@ Run: .venv/bin/python benchmarks/bench_unet_impls.py  ->  benchmarks/results/une
 
 from __future__ import annotations
 
-import argparse
-import os
 import sys
 from pathlib import Path
 
@@ -77,31 +75,21 @@ def measure(task_name: str, repeats: int) -> dict:
             "layer_impls": variants}
 
 
-def main() -> int:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--repeats", type=int, default=40)
-    parser.add_argument("--tasks", default="grasp_box,grasp_mug")
-    parser.add_argument("--pinned", action="store_true", help=argparse.SUPPRESS)
-    args = parser.parse_args()
-    from bench_vision import pinned_or_rerun, write_pinned_results
+def describe(r: dict) -> str:
+    ms, d, ratio = r["ms"], r["largest_relative_difference"], r["ratio_now_over_before"]
+    return (f"forward {ms['before_forward']:.2f} -> {ms['now_forward']:.2f} ms ({ratio['forward']:.2f}x), "
+            f"value_and_grad {ms['before_value_and_grad']:.2f} -> {ms['now_value_and_grad']:.2f} ms "
+            f"({ratio['value_and_grad']:.2f}x); "
+            + "".join(f"{c} {ms['before_' + c]:.1f} -> {ms['now_' + c]:.1f} ms ({ratio[c]:.2f}x); "
+                      for c in BATCHED_CASES)
+            + f"relative differences J {d['J']:.1e}, dJ/dtheta {d['dJ_dtheta']:.1e}, dJ/dphi {d['dJ_dphi']:.1e}")
 
-    if (status := pinned_or_rerun(__file__, args.pinned)) is not None:
-        return status  # the pinned rerun's
-    load = os.getloadavg()
-    results = {}
-    for name in args.tasks.split(","):
-        r = results[name] = measure(name, args.repeats)
-        ms, d = r["ms"], r["largest_relative_difference"]
-        print(f"{name}: forward {ms['before_forward']:.2f} -> {ms['now_forward']:.2f} ms "
-              f"({r['ratio_now_over_before']['forward']:.2f}x), value_and_grad "
-              f"{ms['before_value_and_grad']:.2f} -> {ms['now_value_and_grad']:.2f} ms "
-              f"({r['ratio_now_over_before']['value_and_grad']:.2f}x); "
-              + "".join(f"{c} {ms['before_' + c]:.1f} -> {ms['now_' + c]:.1f} ms "
-                        f"({r['ratio_now_over_before'][c]:.2f}x); " for c in BATCHED_CASES)
-              + f"relative differences "
-              f"J {d['J']:.1e}, dJ/dtheta {d['dJ_dtheta']:.1e}, dJ/dphi {d['dJ_dphi']:.1e}", flush=True)
-    write_pinned_results(OUT, "unet_layer_impls_before_and_now", args.repeats, load, results)
-    return 0
+
+def main() -> int:
+    from bench_vision import run_pinned_task_benchmark
+
+    return run_pinned_task_benchmark(__file__, __doc__, OUT, "unet_layer_impls_before_and_now", measure,
+                                     describe, tasks="grasp_box,grasp_mug", repeats=40)
 
 
 if __name__ == "__main__":

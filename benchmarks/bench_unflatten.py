@@ -10,8 +10,6 @@ Run: .venv/bin/python benchmarks/bench_unflatten.py [--tasks a,b]  ->  benchmark
 
 from __future__ import annotations
 
-import argparse
-import os
 import sys
 from pathlib import Path
 
@@ -65,26 +63,17 @@ def measure(task_name: str, repeats: int) -> dict:
             "bit_identical": identical}
 
 
-def main() -> int:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--repeats", type=int, default=40)
-    parser.add_argument("--tasks", default="grasp_box,grasp_mug,highway_car")
-    parser.add_argument("--pinned", action="store_true", help=argparse.SUPPRESS)
-    args = parser.parse_args()
-    from bench_vision import pinned_or_rerun, write_pinned_results
+def describe(r: dict) -> str:
+    return "; ".join(f"{case} {r['ms']['slices_' + case]:.2f} -> {r['ms']['split_flat_' + case]:.2f} ms "
+                     f"({ratio:.2f}x, bit-identical {r['bit_identical'][case]})"
+                     for case, ratio in r["ratio_split_flat_over_slices"].items())
 
-    if (status := pinned_or_rerun(__file__, args.pinned)) is not None:
-        return status  # the pinned rerun's
-    load = os.getloadavg()
-    results = {}
-    for name in args.tasks.split(","):
-        r = results[name] = measure(name, args.repeats)
-        print(f"{name}: " + "; ".join(
-            f"{case} {r['ms']['slices_' + case]:.2f} -> {r['ms']['split_flat_' + case]:.2f} ms "
-            f"({ratio:.2f}x, bit-identical {r['bit_identical'][case]})"
-            for case, ratio in r["ratio_split_flat_over_slices"].items()), flush=True)
-    write_pinned_results(OUT, "unflatten_reverse_pass", args.repeats, load, results)
-    return 0
+
+def main() -> int:
+    from bench_vision import run_pinned_task_benchmark
+
+    return run_pinned_task_benchmark(__file__, __doc__, OUT, "unflatten_reverse_pass", measure, describe,
+                                     tasks="grasp_box,grasp_mug,highway_car", repeats=40)
 
 
 if __name__ == "__main__":

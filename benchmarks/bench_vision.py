@@ -59,6 +59,26 @@ def write_pinned_results(path: Path, benchmark: str, repeats: int, load, results
                          "load_average_at_start": load, "results": results})
 
 
+def run_pinned_task_benchmark(script: str, doc: str, out: Path, benchmark: str, measure, describe,
+                              tasks: str, repeats: int) -> int:
+    """The main() of a pinned benchmark that measures task by task: --tasks, --repeats; one line
+    `describe(result)` per task, then the results file. measure(task_name, repeats) -> dict."""
+    parser = argparse.ArgumentParser(description=doc.splitlines()[0])
+    parser.add_argument("--repeats", type=int, default=repeats)
+    parser.add_argument("--tasks", default=tasks)
+    parser.add_argument("--pinned", action="store_true", help=argparse.SUPPRESS)
+    args = parser.parse_args()
+    if (status := pinned_or_rerun(script, args.pinned)) is not None:
+        return status  # the pinned rerun's
+    load = os.getloadavg()
+    results = {}
+    for name in args.tasks.split(","):
+        results[name] = measure(name, args.repeats)
+        print(f"{name}: {describe(results[name])}", flush=True)
+    write_pinned_results(out, benchmark, args.repeats, load, results)
+    return 0
+
+
 def _compile(fn, args) -> float:
     """Seconds of the first call (compile, or load from the persistent cache, plus one run)."""
     import jax
