@@ -49,9 +49,10 @@ def test_unflatten_reverse_pass_is_one_concatenation_with_the_slices_gradient():
                 for (n, s), o, k in zip(layout.entries, layout.offsets, layout.sizes)}
 
     flat = jax.random.normal(jax.random.PRNGKey(3), (16,))
-    for f in (flat, jnp.stack([flat, 2.0 * flat])):
-        total = (lambda u: lambda x: jnp.sum(jax.vmap(lambda r: loss(r, u))(x))) if f.ndim == 2 \
-            else (lambda u: lambda x: loss(x, u))
+    direct = lambda u: lambda x: loss(x, u)  # noqa: E731  (a leading batch axis is kept, too)
+    mapped = lambda u: lambda x: jnp.sum(jax.vmap(lambda r: loss(r, u))(x))  # noqa: E731
+    for f, total in ((flat, direct), (jnp.stack([flat, 2.0 * flat]), direct),
+                     (jnp.stack([flat, 2.0 * flat]), mapped)):
         got = jax.jit(jax.grad(total(layout.unflatten)))(f)
         want = jax.jit(jax.grad(total(by_slices)))(f)
         np.testing.assert_array_equal(got, want)
