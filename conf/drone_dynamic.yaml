@@ -8,6 +8,9 @@
 # A short run (rounds=2 steps_per_round=3 chains=3, seed 0) with these settings made the policy
 # worse, 13.3 % -> 36.6 %; with the AV tasks' scaling ARGS="repair.potential_scale=83619
 # repair.step_size=2e-5" (L x #theta, L = 1) it did not: 13.3 % -> 13.7 % (docs/vision.md).
+# At the full budget of this conf that override repairs: 13.3 % -> 4.9 % [3.6, 6.4] (seed 0,
+# 84 min; round 5 read 16.3 %): make experiment TASK=drone_dynamic
+# ARGS="repair.potential_scale=83619 repair.step_size=2e-5".
 task: drone_dynamic
 method: r1            # r1 | r0 | gd_a | gd_r | l2c (| ula)
 seed: 0
