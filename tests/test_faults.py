@@ -77,20 +77,38 @@ def _wait_for_round(find_run_dir, at_least: int, timeout: float = 240.0) -> Path
     raise AssertionError(f"no checkpoint of round {at_least} within {timeout} s")
 
 
-def _chain_actor_processes() -> list[psutil.Process]:
-    """This session's chain actors: `ray::ChainActor` processes whose parent is this cluster's
-    raylet (its command line names the session folder; another test worker has its own Ray)."""
-    session = ray._private.worker._global_node.get_session_dir_path()
-    out = []
-    for proc in psutil.process_iter(["cmdline"]):
-        cmdline = " ".join(proc.info["cmdline"] or [])
-        if cmdline.startswith("ray::ChainActor"):
-            try:
-                if any(session in part for part in proc.parent().cmdline()):
-                    out.append(proc)
-            except (psutil.Error, AttributeError):  # gone meanwhile, or orphaned
-                pass
-    return out
+def _driver_chain_actors(driver_pid: int) -> dict[str, dict]:
+    """The chain actors of the Ray job whose driver is process `driver_pid`, by actor id, from
+    the cluster's GCS tables (no dashboard needed). Picking a victim by process name alone can hit
+    an actor of another job whose process has not exited yet."""
+    from ray._private.state import state
+
+    jobs = {job["JobID"] for job in state.job_table() if job["DriverPid"] == driver_pid}
+    return {actor_id: info for actor_id, info in state.actor_table(None).items()
+            if info["JobID"] in jobs and info["ActorClassName"] == "ChainActor"}
+
+
+def _alive(pid: int) -> bool:
+    try:
+        return psutil.Process(pid).status() != psutil.STATUS_ZOMBIE
+    except psutil.NoSuchProcess:
+        return False
+
+
+def _wait_for_restart(run_dir: Path, driver: subprocess.Popen, timeout: float = 240.0):
+    """The first checkpoint that counts an actor restart (a kill that lands after a round's call on
+    that actor has returned is noticed by the next round's call)."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline and driver.poll() is None:
+        try:
+            checkpoint = load_checkpoint(run_dir)
+        except CheckpointError:  # being replaced
+            checkpoint = None
+        if checkpoint is not None and checkpoint.extra.get("actor_restarts", 0) >= 1:
+            return checkpoint
+        time.sleep(0.05)
+    raise AssertionError(f"the killed actor was not noticed (driver exit code {driver.poll()}, "
+                         f"checkpoint of round {_checkpoint_round(run_dir)})")
 
 
 def _mlflow_run(project: Path, run_id: str):
@@ -152,34 +170,52 @@ def _result_from(run_dir: Path, summary: dict):
 def test_killed_actor_ctrl_c_killed_driver_then_resume(ray_cluster, tmp_path, monkeypatch, reference):
     """One run, disturbed three times (each driver start and each actor restart costs seconds of
     CPU, so one run takes all the faults):
-    1. SIGKILL of a chain actor after round 1: Ray restarts it, the coordinator re-seeds it from the
-       last completed round and runs that round again (counted in the checkpoint).
+    1. SIGKILL of one of the run's chain actors (found through its job, not by process name) after
+       round 1: Ray restarts it, the coordinator re-seeds it from the last completed round and runs
+       that round again (counted in the checkpoint, which the test waits for).
     2. SIGTERM (`kill`, `timeout`, a stopped RayJob), which the CLI turns into Ctrl-C's SIGINT: the
        driver exits 130 naming RESUME=<run_id>, its chain actors stop, MLflow says KILLED.
     3. `--resume` in a new driver on Ray, SIGKILLed at least one round later (no clean-up at all).
     4. `--resume` again, here in-process (the executor may change on resume): the run ends as if
        never disturbed, in the same MLflow run, each round logged exactly once."""
     root = tmp_path / "runs" / "power14_slow"
-    before = {p.pid for p in _chain_actor_processes()}
     driver = _start_driver(tmp_path, "power14", *FAULT, "task=power14_slow", "executor=ray")
     run_dir = _wait_for_round(lambda: _only_run_dir(root), 1)
-    victim = next(p for p in _chain_actor_processes() if p.pid not in before)
-    victim.kill()
-    _wait_for_round(lambda: run_dir, 3)
-    assert not psutil.pid_exists(victim.pid) or psutil.Process(victim.pid).status() == psutil.STATUS_ZOMBIE
+    # the driver waits while the actor dies (a round lasts about a second: without the pause the
+    # run could end before any call reaches the killed actor), then goes on as if it had not
+    driver.send_signal(signal.SIGSTOP)
+    try:
+        paused_at = _checkpoint_round(run_dir)
+        actors = _driver_chain_actors(driver.pid)
+        assert len(actors) == 2 and all(a["State"] == "ALIVE" for a in actors.values()), actors
+        victim_id = min(actors)
+        victim = psutil.Process(actors[victim_id]["Pid"])
+        victim.kill()
+        deadline = time.monotonic() + 30
+        while _alive(victim.pid) and time.monotonic() < deadline:
+            time.sleep(0.02)
+        assert not _alive(victim.pid), "SIGKILL did not end the actor's process"
+    finally:
+        driver.send_signal(signal.SIGCONT)
+    noticed = _wait_for_restart(run_dir, driver)
+    # rounds after the pause call every actor: the second one at the latest meets the dead one
+    assert noticed.round_index <= paused_at + 2, (paused_at, noticed.round_index)
+    restarted = _driver_chain_actors(driver.pid)[victim_id]
+    assert restarted["NumRestarts"] >= 1 and restarted["Pid"] != victim.pid, restarted
+    pids = {info["Pid"] for info in actors.values()} | {restarted["Pid"]}
     driver.send_signal(signal.SIGTERM)
     _, stderr = driver.communicate(timeout=60)
     assert driver.returncode == 130, stderr[-2000:]
     assert f"RESUME={run_dir.name}" in stderr
-    assert load_checkpoint(run_dir).extra["actor_restarts"] >= 1, "the killed actor was not noticed"
+    assert load_checkpoint(run_dir).extra["actor_restarts"] >= 1
     deadline = time.monotonic() + 30
-    while {p.pid for p in _chain_actor_processes()} - before and time.monotonic() < deadline:
+    while any(map(_alive, pids)) and time.monotonic() < deadline:
         time.sleep(0.2)
-    assert not {p.pid for p in _chain_actor_processes()} - before, "chain actors outlived SIGTERM"
+    assert not [pid for pid in pids if _alive(pid)], "chain actors outlived SIGTERM"
     _, run = _mlflow_run(tmp_path, run_dir.name)
     assert run.info.status == "KILLED"
     stopped_at = _checkpoint_round(run_dir)
-    assert 3 <= stopped_at < ROUNDS - 1, f"SIGTERM took effect only after round {stopped_at}"
+    assert noticed.round_index <= stopped_at < ROUNDS - 1, f"SIGTERM took effect only after round {stopped_at}"
 
     driver = _start_driver(tmp_path, "power14_slow", "--resume", run_dir.name, "--no-progress")
     try:
