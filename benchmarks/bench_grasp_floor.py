@@ -69,7 +69,8 @@ def measure(task_name: str, repeats: int) -> dict:
     from envs.policies.nets import conv2d, conv_transpose2d
 
     task, net = make_task(task_name), policy_network()
-    kind, cfg = KINDS[task_name], gs.render_config()
+    kind = KINDS[task_name]
+    cfg = gs.render_config(kind)
     k_theta, k_phi = jax.random.split(jax.random.PRNGKey(0))  # bench_vision's theta and phi
     theta, phi = task.init_theta(k_theta, 1)[0], task.sample_phi(k_phi, 1)[0]
     obs = jax.jit(lambda p: gs.observe(kind, p, cfg))(phi)

@@ -42,11 +42,12 @@ def compare(name: str, repeats: int, batch: int) -> dict:
 
     import envs.grasp.scene as gs
     from envs import make_task
-    from envs.grasp.task import make_grasp_task
+    from envs.grasp.task import KINDS, make_grasp_task
     from radium_core.keys import init_keys
 
     compacted = make_task(name)
-    full = make_grasp_task(name, render=gs.render_config(march_compact_after=0))
+    # the task's own render (the box's exact-min march included), only uncompacted
+    full = make_grasp_task(name, render=gs.render_config(KINDS[name], march_compact_after=0))
     theta = compacted.init_theta(init_keys(0).init_theta, 1)[0]
     test_phis = compacted.sample_phi(init_keys(0).test_set, batch)
     k_phi = jax.random.split(jax.random.PRNGKey(0))[1]  # bench_vision's phi

@@ -7,6 +7,7 @@ U-Net, J* = 0.003) and to the scene geometry with closed forms (table depth) and
 
 from __future__ import annotations
 
+import dataclasses
 import json
 
 import jax
@@ -17,9 +18,10 @@ import pytest
 import envs.weights as weights
 from envs.grasp import scene as gs
 from envs.grasp.pretrain import pretrain
-from envs.grasp.task import make_grasp_task, policy_network
+from envs.grasp.task import KINDS, make_grasp_task, policy_network
 
-CHEAP = gs.render_config(march_steps=24)
+# each object's own render (the box marches the exact min union) with fewer march steps
+CHEAP = {kind: gs.render_config(kind, march_steps=24) for kind in gs.OBJECTS}
 NET = policy_network()
 THETA = np.asarray(NET.init(jax.random.PRNGKey(3)))
 NOMINAL = jnp.asarray([0.0, 0.0, np.pi / 2, -0.5], jnp.float32)
@@ -27,7 +29,7 @@ NOMINAL = jnp.asarray([0.0, 0.0, np.pi / 2, -0.5], jnp.float32)
 
 @pytest.fixture(scope="module", params=["grasp_box", "grasp_mug"])
 def task(request):
-    return make_grasp_task(request.param, render=CHEAP, theta0=THETA)
+    return make_grasp_task(request.param, render=CHEAP[KINDS[request.param]], theta0=THETA)
 
 
 def _zero_output(theta):
@@ -72,7 +74,7 @@ def test_theta_prior_peaks_at_theta0(task):
 def test_table_depth_matches_closed_form():
     """With the object and distractor out of view, the central pixels see the table plane."""
     phi = jnp.asarray([3.0, 3.0, 0.0, 3.0], jnp.float32)
-    obs = jax.jit(lambda p: gs.observe("box", p, CHEAP))(phi)
+    obs = jax.jit(lambda p: gs.observe("box", p, CHEAP["box"]))(phi)
     centre = float(jnp.mean(obs.depth[31:33, 31:33]))
     # centre ray (1, 0, -1)/sqrt(2) from (-1, 0, 1) meets z = -0.04 at depth 1.04 sqrt(2)
     assert centre == pytest.approx(1.04 * np.sqrt(2.0), abs=2e-3)
@@ -82,7 +84,7 @@ def test_table_depth_matches_closed_form():
 
 def test_affordance_occlusion(task):
     kind = task.metadata["object"]
-    observe = jax.jit(lambda p: gs.observe(kind, p, CHEAP))
+    observe = jax.jit(lambda p: gs.observe(kind, p, CHEAP[kind]))
     clear = observe(NOMINAL.at[3].set(-1.5))
     hidden = observe(NOMINAL.at[3].set(0.0))       # distractor between camera and object
     assert float(jnp.sum(clear.affordance)) > 5.0
@@ -91,17 +93,40 @@ def test_affordance_occlusion(task):
     assert float(jnp.max(clear.affordance)) <= 1.0 and float(jnp.min(clear.affordance)) >= 0.0
 
 
+def test_box_marches_the_exact_min_union_and_sees_the_smooth_one():
+    """The box's render marches the exact min union and refines on the smooth one (cheaper: no
+    exp per term). On prior draws its depth and affordance equal the smooth march's but for a
+    pixel or two at the silhouette. The mug keeps the smooth march: there the exact min misses the handle's 2 cm fillet
+    (rays that graze it see the table behind), which this test also shows."""
+    phis = make_grasp_task("grasp_box", render=CHEAP["box"], theta0=THETA).sample_phi(
+        jax.random.PRNGKey(8), 8)
+    assert gs.HARD_MIN_MARCH == {"box": True, "mug": False}
+    for kind in gs.OBJECTS:
+        cfg = gs.render_config(kind, hard_min_march=True)
+        smooth = dataclasses.replace(cfg, hard_min_march=False)
+        exact, reference = (jax.jit(jax.vmap(lambda p, c=c: gs.observe(kind, p, c)))(phis)
+                            for c in (cfg, smooth))
+        depth_error = np.abs(np.asarray(exact.depth) - np.asarray(reference.depth))
+        if kind == "box":  # a silhouette ray within the hit tolerance may flip (19 of 4.1 M pixels)
+            assert np.sum(depth_error > 1e-3) <= 3, np.sum(depth_error > 1e-3)
+            assert np.median(depth_error) < 1e-6
+            aff_error = np.abs(np.asarray(exact.affordance) - np.asarray(reference.affordance))
+            assert np.sum(aff_error > 1e-3) <= 3, np.sum(aff_error > 1e-3)
+        else:
+            assert np.sum(depth_error > 1e-2) >= 8, np.sum(depth_error > 1e-2)
+
+
 def test_simulate_cost_formula_and_jit_matches_eager():
     """A network that predicts ~0 everywhere costs mean(true affordance^2), which fails J*;
     simulate runs eagerly here and its cost equals the jitted cost."""
-    task = make_grasp_task("grasp_box", render=CHEAP, theta0=THETA)
+    task = make_grasp_task("grasp_box", render=CHEAP["box"], theta0=THETA)
     phi = NOMINAL.at[3].set(-1.5)
     out = task.simulate(_zero_output(THETA), phi)
     jitted = float(jax.jit(task.cost)(_zero_output(THETA), phi))
     assert float(out["cost"]) == pytest.approx(jitted, rel=1e-5, abs=1e-8)
     assert out["camera_depth"].shape == (1, 64, 64) and out["fingers_pred"].shape == (1, 6)
     assert out["affordance_pred"].shape == (1, 64, 64) and out["reward"].shape == (1,)
-    truth = gs.observe("box", phi, CHEAP).affordance
+    truth = gs.observe("box", phi, CHEAP["box"]).affordance
     np.testing.assert_allclose(out["affordance_true"][0], truth, atol=1e-6)
     assert float(out["cost"]) == pytest.approx(float(jnp.mean(truth ** 2)), rel=1e-4)
     assert float(out["cost"]) > task.failure_level
@@ -112,7 +137,7 @@ def test_simulate_cost_formula_and_jit_matches_eager():
 def test_cost_grid_equals_the_per_pair_costs():
     """The samplers' grid batches one policy at a time (envs.task.per_policy_cost_grid) and
     equals J pair by pair."""
-    task = make_grasp_task("grasp_box", render=CHEAP, theta0=THETA)
+    task = make_grasp_task("grasp_box", render=CHEAP["box"], theta0=THETA)
     thetas = jnp.asarray(THETA)[None] + 0.01 * jax.random.normal(jax.random.PRNGKey(4), (2, NET.size))
     phis = task.sample_phi(jax.random.PRNGKey(5), 3)
     cost = jax.jit(task.cost)
@@ -124,7 +149,7 @@ def test_cost_grid_equals_the_per_pair_costs():
 
 def test_mug_affordance_follows_the_handle():
     """Rotation +pi/2 puts the handle at world +y (image left: the camera's right is -y)."""
-    observe = jax.jit(lambda p: gs.observe("mug", p, CHEAP))
+    observe = jax.jit(lambda p: gs.observe("mug", p, CHEAP["mug"]))
     cols = jnp.arange(64, dtype=jnp.float32)
 
     def centroid(rotation):
@@ -135,7 +160,7 @@ def test_mug_affordance_follows_the_handle():
 
 
 def test_cost_gradients_finite():
-    task = make_grasp_task("grasp_box", render=gs.render_config(march_steps=12), theta0=THETA)
+    task = make_grasp_task("grasp_box", render=gs.render_config("box", march_steps=12), theta0=THETA)
     phi = NOMINAL.at[3].set(-1.0)
     theta = jnp.asarray(THETA)
     value, (g_theta, g_phi) = jax.jit(jax.value_and_grad(task.cost, argnums=(0, 1)))(theta, phi)
@@ -161,11 +186,11 @@ def test_theta0_files(tmp_path, monkeypatch):
         assert info["size"] == 266_247 and 0.0 < info["test_failure_rate"] < 1.0
     monkeypatch.setattr(weights, "WEIGHTS_DIR", tmp_path)
     with pytest.raises(weights.MissingWeightsError):
-        make_grasp_task("grasp_box", render=CHEAP)
+        make_grasp_task("grasp_box", render=CHEAP["box"])
     weights.save_theta0(weights.weights_path("grasp_box"), np.zeros(10, np.float32), {})
     with pytest.raises(ValueError, match="needs"):
-        make_grasp_task("grasp_box", render=CHEAP)
+        make_grasp_task("grasp_box", render=CHEAP["box"])
     with pytest.raises(ValueError):
-        make_grasp_task("grasp_box", render=CHEAP, theta0=np.zeros(7, np.float32))
+        make_grasp_task("grasp_box", render=CHEAP["box"], theta0=np.zeros(7, np.float32))
     with pytest.raises(ValueError):
-        make_grasp_task("grasp_box", render=gs.render_config(width=8, height=8), theta0=THETA)
+        make_grasp_task("grasp_box", render=gs.render_config("box", width=8, height=8), theta0=THETA)

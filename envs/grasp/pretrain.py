@@ -64,7 +64,7 @@ def pretrain(task_name: str, key, quick: bool = False) -> tuple[np.ndarray, dict
     if task_name not in KINDS:
         raise ValueError(f"unknown grasp task {task_name!r}; known: {', '.join(KINDS)}")
     kind, net = KINDS[task_name], policy_network()
-    cfg = gs.render_config(march_steps=16) if quick else gs.render_config()
+    cfg = gs.render_config(kind, march_steps=16) if quick else gs.render_config(kind)
     n_train, epochs = (4, 1) if quick else (TRAIN_EXAMPLES, MAX_EPOCHS)
     n_val, n_test = (4, 4) if quick else (VALIDATION_SIZE, TEST_SIZE)
     batch = 4 if quick else BATCH

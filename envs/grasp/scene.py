@@ -47,13 +47,24 @@ FINGERS = {"mug": ((0.45, 0.05, 0.21), (0.45, -0.05, 0.21)),
            "box": ((0.0, 0.1, 0.21), (0.0, -0.1, 0.21))}
 
 
-def render_config(**overrides) -> RenderConfig:
-    """64 x 64, 100 march steps, max 20 m, sharpness 50 (spec 3.7); no shadows (depth only).
-    After 16 steps only the rays still moving march on (a median 360-540 of 4096, 256 at a time):
-    the same 100-step march, the render in about half the time (docs/vision.md, Speed)."""
+# March the exact min union (then refine on the smooth one, RenderConfig.hard_min_march): the
+# box's render in 0.6x the time. On the experiments' 1000 test samples no failure verdict changes
+# and J stays within 0.3 %; 19 of 4.1 M pixels move by over 1 mm (silhouette rays that pass within
+# the hit tolerance). Not the mug: the smooth union's 2 cm fillet where the handle meets the cup
+# turns rays that graze it into misses under the exact min (609 of 409,600 pixels over 1 mm on
+# 100 test samples, up to 1.3 m; docs/vision.md, Speed).
+HARD_MIN_MARCH = {"box": True, "mug": False}
+
+
+def render_config(kind: str, **overrides) -> RenderConfig:
+    """The `kind` scene's render: 64 x 64, 100 march steps, max 20 m, sharpness 50 (spec 3.7);
+    no shadows (depth only). After 16 steps only the rays still moving march on (a median 360-540
+    of 4096, 256 at a time): the same 100-step march, the render in about half the time."""
+    if kind not in OBJECTS:
+        raise ValueError(f"unknown grasp object {kind!r}; known: {', '.join(OBJECTS)}")
     base = dict(width=64, height=64, march_steps=100, march_compact_after=16, march_chunk=256,
                 shadow_steps=0, sharpness=SCENE_SHARPNESS, max_dist=20.0, scene_top=SCENE_TOP,
-                miss_depth=0.0)
+                miss_depth=0.0, hard_min_march=HARD_MIN_MARCH[kind])
     base.update(overrides)
     return RenderConfig(**base)
 

@@ -50,7 +50,7 @@ def make_grasp_task(name: str, render: RenderConfig | None = None, theta0="pretr
     if name not in KINDS:
         raise ValueError(f"unknown grasp task {name!r}; known: {', '.join(KINDS)}")
     kind = KINDS[name]
-    cfg = gs.render_config() if render is None else render
+    cfg = gs.render_config(kind) if render is None else render
     if (cfg.width, cfg.height) != (64, 64):
         raise ValueError(f"{name}: the U-Net takes 64 x 64 images, render is "
                          f"{cfg.width} x {cfg.height}")
@@ -105,7 +105,8 @@ def make_grasp_task(name: str, render: RenderConfig | None = None, theta0="pretr
             "camera": {"position": list(gs.CAMERA_POSITION), "target": list(gs.CAMERA_TARGET),
                        "fov_deg": 90.0},
             "render": {"march_steps": cfg.march_steps, "march_compact_after": cfg.march_compact_after,
-                       "march_chunk": cfg.march_chunk, "max_dist": cfg.max_dist,
+                       "march_chunk": cfg.march_chunk, "hard_min_march": cfg.hard_min_march,
+                       "max_dist": cfg.max_dist,
                        "sharpness": cfg.sharpness, "scene_top": cfg.scene_top,
                        "depth_max": gs.DEPTH_MAX},
             "network": dict(net.info, parameters=layout.size),
