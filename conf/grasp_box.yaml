@@ -15,7 +15,8 @@
 # Override: `make experiment TASK=grasp_box ARGS="rounds=2 evaluation.test_set_size=50"`.
 # With these (the research) settings the repair wrecks the U-Net: 15 % -> 100 % failures. The AV
 # tasks' scaling repairs it: ARGS="repair.potential_scale=266247 repair.step_size=2e-5" (L x #theta,
-# L = 1) gave 15.3 % -> 7.2 % (seed 0) and 15.6 % -> 9.2 % (seed 1); docs/vision.md, grasp repair.
+# L = 1) gave 14.5 % -> 7.0 % (seed 0) and 15.3 % -> 8.6 % (seed 1) with the theta0 of 2026-12-23
+# (the file before: 15.3 % -> 7.2 % and 15.6 % -> 9.2 %); docs/vision.md, grasp repair.
 task: grasp_box
 method: r1            # r1 | r0 | gd_a | gd_r | l2c (| ula)
 seed: 0
