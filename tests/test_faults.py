@@ -181,7 +181,7 @@ def test_killed_actor_ctrl_c_killed_driver_then_resume(ray_cluster, tmp_path, mo
     root = tmp_path / "runs" / "power14_slow"
     driver = _start_driver(tmp_path, "power14", *FAULT, "task=power14_slow", "executor=ray")
     run_dir = _wait_for_round(lambda: _only_run_dir(root), 1)
-    # the driver waits while the actor dies (a round lasts about a second: without the pause the
+    # the driver waits while the actor dies (a round lasts under a second here: without the pause the
     # run could end before any call reaches the killed actor), then goes on as if it had not
     driver.send_signal(signal.SIGSTOP)
     try:
@@ -215,7 +215,8 @@ def test_killed_actor_ctrl_c_killed_driver_then_resume(ray_cluster, tmp_path, mo
     _, run = _mlflow_run(tmp_path, run_dir.name)
     assert run.info.status == "KILLED"
     stopped_at = _checkpoint_round(run_dir)
-    assert noticed.round_index <= stopped_at < ROUNDS - 1, f"SIGTERM took effect only after round {stopped_at}"
+    assert noticed.round_index <= stopped_at < ROUNDS - 1, \
+        f"SIGTERM took effect only after round {stopped_at}"
 
     driver = _start_driver(tmp_path, "power14_slow", "--resume", run_dir.name, "--no-progress")
     try:
