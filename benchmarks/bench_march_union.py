@@ -11,7 +11,6 @@ Run: .venv/bin/python benchmarks/bench_march_union.py [--tasks a,b]  ->  benchma
 
 from __future__ import annotations
 
-import dataclasses
 import sys
 from pathlib import Path
 
@@ -22,7 +21,6 @@ OUT = ROOT / "benchmarks" / "results" / "march_union.json"
 
 def measure(task_name: str, repeats: int) -> dict:
     import jax
-    import jax.numpy as jnp
     import numpy as np
 
     import envs.grasp.scene as gs

@@ -96,8 +96,8 @@ def test_affordance_occlusion(task):
 def test_box_marches_the_exact_min_union_and_sees_the_smooth_one():
     """The box's render marches the exact min union and refines on the smooth one (cheaper: no
     exp per term). On prior draws its depth and affordance equal the smooth march's but for a
-    pixel or two at the silhouette. The mug keeps the smooth march: there the exact min misses the handle's 2 cm fillet
-    (rays that graze it see the table behind), which this test also shows."""
+    pixel or two at the silhouette. The mug keeps the smooth march: there the exact min misses
+    the handle's 2 cm fillet (rays that graze it see the table behind), which this test shows."""
     phis = make_grasp_task("grasp_box", render=CHEAP["box"], theta0=THETA).sample_phi(
         jax.random.PRNGKey(8), 8)
     assert gs.HARD_MIN_MARCH == {"box": True, "mug": False}
