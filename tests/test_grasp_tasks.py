@@ -134,9 +134,12 @@ def test_simulate_cost_formula_and_jit_matches_eager():
     np.testing.assert_allclose(out["fingers_true"][0], [-0.1, 0.0, 0.21, 0.1, 0.0, 0.21], atol=1e-6)
 
 
-def test_cost_grid_equals_the_per_pair_costs():
-    """The samplers' grid batches one policy at a time (envs.task.per_policy_cost_grid) and
-    equals J pair by pair."""
+def test_cost_grid_equals_the_per_pair_costs_and_their_gradients():
+    """The samplers' grid renders each scene once and runs the U-Net one policy at a time; it
+    equals J pair by pair, and its gradients w.r.t. the policies and the scenes equal those of
+    the generic grid that renders every pair (envs.task.per_policy_cost_grid)."""
+    from envs.task import per_policy_cost_grid
+
     task = make_grasp_task("grasp_box", render=CHEAP["box"], theta0=THETA)
     thetas = jnp.asarray(THETA)[None] + 0.01 * jax.random.normal(jax.random.PRNGKey(4), (2, NET.size))
     phis = task.sample_phi(jax.random.PRNGKey(5), 3)
@@ -145,6 +148,12 @@ def test_cost_grid_equals_the_per_pair_costs():
     grid = np.asarray(jax.jit(task.cost_grid)(thetas, phis))
     assert grid.shape == (2, 3) and len(set(pairs.ravel())) == 6
     np.testing.assert_allclose(grid, pairs, rtol=1e-5, atol=1e-9)
+    probe = jax.random.uniform(jax.random.PRNGKey(6), (2, 3))
+    grads = [jax.jit(jax.grad(lambda th, ph, g=g: jnp.sum(g(th, ph) * probe), argnums=(0, 1)))(thetas, phis)
+             for g in (task.cost_grid, per_policy_cost_grid(task.cost))]
+    for ours, generic in zip(*grads):
+        assert float(jnp.linalg.norm(generic)) > 0.0
+        np.testing.assert_allclose(ours, generic, rtol=1e-4, atol=1e-5 * float(jnp.max(jnp.abs(generic))))
 
 
 def test_mug_affordance_follows_the_handle():

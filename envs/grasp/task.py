@@ -18,7 +18,7 @@ from envs import priors
 from envs.grasp import scene as gs
 from envs.policies import make_unet
 from envs.render import RenderConfig
-from envs.task import Task, blocks_from_sizes, per_policy_cost_grid, shared_policy_batch
+from envs.task import Task, blocks_from_sizes, shared_policy_batch
 from envs.weights import resolve_theta0
 
 KINDS = {"grasp_box": "box", "grasp_mug": "mug"}
@@ -68,6 +68,22 @@ def make_grasp_task(name: str, render: RenderConfig | None = None, theta0="pretr
     def cost(theta, phi):
         return rollout(theta, phi)[3]
 
+    def cost_grid(thetas, phis):
+        """J (a, b) of every policy thetas (a, dt) on every scene phis (b, dp): each scene
+        rendered once, then the U-Net one policy at a time on the b images (weights shared).
+
+        Why: the render does not depend on theta, but envs.task.per_policy_cost_grid renders every
+        scene once per policy inside its loop; its reverse pass then also runs once per policy.
+        One core, an actor's grids (benchmarks/bench_grasp_grid.py): the failure grid's
+        value_and_grad 0.76-0.85x, the repair grid's 0.91-1.01x; equal to float32 round-off."""
+        obs = jax.vmap(lambda phi: gs.observe(kind, phi, cfg))(phis)
+
+        def one_policy(theta):
+            masks = jax.vmap(lambda depth: predict(net, theta, depth)[0])(obs.depth)
+            return jnp.mean((obs.affordance - masks) ** 2, axis=(1, 2))
+
+        return jax.lax.map(one_policy, thetas)
+
     def simulate(theta, phi):
         """One observation (time axis of length 1): depth, true / predicted affordance, fingers."""
         obs, mask, head, j = rollout(theta, phi)
@@ -93,7 +109,7 @@ def make_grasp_task(name: str, render: RenderConfig | None = None, theta0="pretr
         theta_logprior=lambda theta: priors.block_mean_gaussian_logpdf(theta, theta0_j, layout,
                                                                        1.0),
         phi_logprior=lambda phi: priors.gaussian_logpdf(phi, mean, std),
-        cost=cost, simulate=simulate, cost_grid=per_policy_cost_grid(cost),
+        cost=cost, simulate=simulate, cost_grid=cost_grid,
         policy_batch=shared_policy_batch(cost),
         description=(f"Grasp ({kind}): a U-Net predicts the grasp affordance from a 64 x 64 depth "
                      "image of the object beside a distractor box; J = per-pixel mean squared "
