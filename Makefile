@@ -102,6 +102,8 @@ bench: setup
 	$(PY) benchmarks/bench_unflatten.py
 	$(PY) benchmarks/bench_drone_parts.py
 	$(PY) benchmarks/bench_cost_grid.py
+	$(PY) benchmarks/bench_grasp_grid.py
+	$(PY) benchmarks/bench_grasp_grid.py --reverse
 	$(PY) benchmarks/bench_eval_batch.py
 	$(PY) benchmarks/bench_eval_batch.py --measure workers
 
