@@ -42,6 +42,11 @@ def predict(net, theta, depth):
     return net.apply(theta, (depth / gs.DEPTH_MAX)[..., None])
 
 
+def affordance_mse(truth, mask):
+    """J: the mean over pixels of (true - predicted affordance)^2; (..., H, W) -> (...)."""
+    return jnp.mean((truth - mask) ** 2, axis=(-2, -1))
+
+
 def make_grasp_task(name: str, render: RenderConfig | None = None, theta0="pretrained",
                     unet_layer_impls: dict[str, str] | None = None) -> Task:
     """The task `name` in KINDS. render: a RenderConfig (64 x 64: the U-Net's input size; fewer
@@ -63,7 +68,7 @@ def make_grasp_task(name: str, render: RenderConfig | None = None, theta0="pretr
     def rollout(theta, phi):
         obs = gs.observe(kind, phi, cfg)
         mask, head = predict(net, theta, obs.depth)
-        return obs, mask, head, jnp.mean((obs.affordance - mask) ** 2)
+        return obs, mask, head, affordance_mse(obs.affordance, mask)
 
     def cost(theta, phi):
         return rollout(theta, phi)[3]
@@ -80,7 +85,7 @@ def make_grasp_task(name: str, render: RenderConfig | None = None, theta0="pretr
 
         def one_policy(theta):
             masks = jax.vmap(lambda depth: predict(net, theta, depth)[0])(obs.depth)
-            return jnp.mean((obs.affordance - masks) ** 2, axis=(1, 2))
+            return affordance_mse(obs.affordance, masks)
 
         return jax.lax.map(one_policy, thetas)
 
