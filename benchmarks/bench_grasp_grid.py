@@ -32,8 +32,9 @@ def measure(task_name: str, repeats: int, reverse: bool = False) -> dict:
     from envs.task import per_policy_cost_grid
 
     labels = ("render_per_pair", "render_once")
+    order = labels[::-1] if reverse else labels
     fns, values = {}, {}
-    for label in (labels[::-1] if reverse else labels):
+    for label in order:
         task = make_grasp_task(task_name)  # a new task: new function objects, compiled afresh
         if label == "render_per_pair":
             task = dataclasses.replace(task, cost_grid=per_policy_cost_grid(task.cost))
@@ -53,7 +54,7 @@ def measure(task_name: str, repeats: int, reverse: bool = False) -> dict:
         pairs = zip(*(jax.tree_util.tree_leaves(values[v, case]) for v in labels))
         return max(float(jnp.max(jnp.abs(a - b)) / (jnp.max(jnp.abs(a)) + 1e-30)) for a, b in pairs)
 
-    return {"ms": ms, "compile_and_call_order": list(labels[::-1] if reverse else labels),
+    return {"ms": ms, "compile_and_call_order": list(order),
             "ratio_once_over_per_pair": {c: ms[f"render_once_{c}"] / ms[f"render_per_pair_{c}"]
                                          for c in CASES},
             "largest_relative_difference": {c: rel(c) for c in CASES}}
