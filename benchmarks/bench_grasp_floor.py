@@ -65,7 +65,7 @@ def measure(task_name: str, repeats: int) -> dict:
 
     from envs import make_task
     from envs.grasp import scene as gs
-    from envs.grasp.task import KINDS, policy_network, predict
+    from envs.grasp.task import KINDS, affordance_mse, policy_network, predict
     from envs.policies.nets import conv2d, conv_transpose2d
 
     task, net = make_task(task_name), policy_network()
@@ -76,7 +76,7 @@ def measure(task_name: str, repeats: int) -> dict:
     obs = jax.jit(lambda p: gs.observe(kind, p, cfg))(phi)
 
     def unet_mse(th, depth):
-        return jnp.mean((obs.affordance - predict(net, th, depth)[0]) ** 2)
+        return affordance_mse(obs.affordance, predict(net, th, depth)[0])
 
     render_f = jax.jit(lambda p: gs.observe(kind, p, cfg))
     unet_f = jax.jit(lambda th, d: predict(net, th, d))

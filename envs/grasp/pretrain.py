@@ -24,7 +24,8 @@ import numpy as np
 import optax
 
 from envs.grasp import scene as gs
-from envs.grasp.task import KINDS, PHI_MEAN, PHI_STD, FAILURE_LEVEL, policy_network, predict
+from envs.grasp.task import (KINDS, PHI_MEAN, PHI_STD, FAILURE_LEVEL, affordance_mse,
+                              policy_network, predict)
 
 TRAIN_EXAMPLES = 800
 MAX_EPOCHS = 40            # measured: the box stops after epoch 2, the mug after epoch 27
@@ -91,7 +92,7 @@ def pretrain(task_name: str, key, quick: bool = False) -> tuple[np.ndarray, dict
         return optax.apply_updates(theta, updates), state, aux
 
     per_image = jax.jit(lambda theta, depth, aff: jax.vmap(
-        lambda d, a: jnp.mean((predict(net, theta, d)[0] - a) ** 2))(depth, aff))
+        lambda d, a: affordance_mse(a, predict(net, theta, d)[0]))(depth, aff))
 
     def costs(theta, data):
         return np.concatenate([np.asarray(per_image(theta, data[0][i:i + 100], data[1][i:i + 100]))
