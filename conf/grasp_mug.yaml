@@ -17,6 +17,8 @@
 # repair.step_size=2e-6" at least holds it (21 % -> 19-20 %, two seeds; docs/vision.md).
 # Also tried, none repairs: repair.prior_weight 1e4-1e6, chains=30, predict.potential_scale
 # 1e3-1e4 (docs/vision.md, "Three more knobs on the mug").
+# Nor does the noise-free repair (quench_rounds=5, or method gd_a): 50 gradient steps on the
+# 5-15 predicted scenes overfit them (docs/vision.md, "Without the noise").
 # Override: `make experiment TASK=grasp_mug ARGS="rounds=2 evaluation.test_set_size=50"`.
 task: grasp_mug
 method: r1            # r1 | r0 | gd_a | gd_r | l2c (| ula)
