@@ -100,6 +100,7 @@ bench: setup
 	$(PY) benchmarks/bench_grasp_floor.py
 	$(PY) benchmarks/bench_unet_impls.py
 	$(PY) benchmarks/bench_unflatten.py
+	$(PY) benchmarks/bench_patches.py
 	$(PY) benchmarks/bench_drone_parts.py
 	$(PY) benchmarks/bench_cost_grid.py
 	$(PY) benchmarks/bench_grasp_grid.py

@@ -104,6 +104,25 @@ def test_conv_gradient_by_patches_equals_xlas(stride, shape):
                                 lambda a, b: _conv_by_xla(a, b, stride), x, w, probe)
 
 
+@pytest.mark.parametrize("stride,shape,kernel", [(1, (9, 8, 3), 3), (2, (29, 29, 2), 7),
+                                                 (3, (10, 13, 1), 4)])
+def test_gathered_patches_equal_the_sliced_ones_bit_for_bit(stride, shape, kernel):
+    """The reverse passes' one-gather patch matrix holds exactly the floats of the k*k slices
+    (so the gradients did not change with it), in HWIO order, batched too."""
+    from envs.policies.nets import _conv_out, _patches
+
+    x = jax.random.normal(jax.random.PRNGKey(14), (2,) + shape)
+    ho, wo = _conv_out(shape[0], kernel, stride), _conv_out(shape[1], kernel, stride)
+
+    def sliced(a):
+        return jnp.concatenate([a[di:di + stride * (ho - 1) + 1:stride, dj:dj + stride * (wo - 1) + 1:stride]
+                                for di in range(kernel) for dj in range(kernel)], axis=-1)
+
+    gathered = jax.jit(jax.vmap(lambda a: _patches(a, kernel, stride, ho, wo)))(x)
+    assert gathered.shape == (2, ho, wo, kernel * kernel * shape[2])
+    np.testing.assert_array_equal(gathered, jax.vmap(sliced)(x))
+
+
 @pytest.mark.parametrize("stride,shape", [(1, (4, 5, 3)), (2, (5, 4, 2))])
 def test_conv_transpose_gradient_by_hand_equals_xlas(stride, shape):
     """conv_transpose2d's hand-written reverse pass against XLA's own gradient of the transposed

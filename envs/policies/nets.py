@@ -13,6 +13,7 @@ from typing import Callable, Sequence
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from envs.policies.layout import ParamLayout
 
@@ -55,6 +56,18 @@ def _conv_by_patches(x: Array, w: Array, stride: int) -> Array:
     return jnp.concatenate(cols, axis=-1) @ w.reshape(k * k * cin, -1)
 
 
+def _patches(x: Array, k: int, stride: int, ho: int, wo: int) -> Array:
+    """x: (H, W, C) -> the (ho, wo, k*k*C) patch matrix of _conv_by_patches, as one gather.
+
+    Why: the same floats as its k*k slices and their concatenation, which XLA:CPU runs as k*k
+    separate copies; the U-Net's value_and_grad alone ran 0.86-0.94x this way (docs/vision.md)."""
+    h, wd, c = x.shape
+    rows = np.arange(ho)[:, None, None, None] * stride + np.arange(k)[None, None, :, None]
+    cols = np.arange(wo)[None, :, None, None] * stride + np.arange(k)[None, None, None, :]
+    pixel = jnp.asarray((rows * wd + cols).reshape(ho, wo, k * k), jnp.int32)
+    return x.reshape(h * wd, c)[pixel].reshape(ho, wo, k * k * c)
+
+
 @functools.partial(jax.custom_vjp, nondiff_argnums=(2,))
 def _conv_valid(x: Array, w: Array, stride: int) -> Array:
     """XLA's convolution forward; its reverse pass through the patch matrix product instead.
@@ -70,8 +83,13 @@ def _conv_valid_fwd(x, w, stride):
 
 
 def _conv_valid_bwd(stride, residuals, cotangent):
+    """dx through the patch product's transpose (pads added up); dw from the gathered patches."""
     x, w = residuals
-    return jax.vjp(lambda a, b: _conv_by_patches(a, b, stride), x, w)[1](cotangent)
+    k, cin = w.shape[0], w.shape[2]
+    dx = jax.vjp(lambda a: _conv_by_patches(a, w, stride), x)[1](cotangent)[0]
+    cols = _patches(x, k, stride, cotangent.shape[0], cotangent.shape[1])
+    dw = jax.vjp(lambda b: cols @ b.reshape(k * k * cin, -1), w)[1](cotangent)[0]
+    return dx, dw
 
 
 _conv_valid.defvjp(_conv_valid_fwd, _conv_valid_bwd)
@@ -150,9 +168,7 @@ def _conv_transpose_valid_bwd(stride, forward, residuals, cotangent):
     k, (h, wd, cin) = w.shape[0], x.shape
     flipped = w[::-1, ::-1]
     dx = _conv_by_xla(cotangent, jnp.swapaxes(flipped, 2, 3), stride)
-    cols = jnp.stack([cotangent[di:di + stride * (h - 1) + 1:stride,
-                                dj:dj + stride * (wd - 1) + 1:stride]
-                      for di in range(k) for dj in range(k)], axis=2)  # (h, wd, k*k, Cout)
+    cols = _patches(cotangent, k, stride, h, wd)  # (h, wd, k*k*Cout)
     d_flipped = (x.reshape(h * wd, cin).T @ cols.reshape(h * wd, -1)).reshape(cin, k, k, -1)
     return dx, jnp.transpose(d_flipped, (1, 2, 0, 3))[::-1, ::-1]
 
