@@ -35,9 +35,7 @@ def _sliced_reverse_passes():
         k, (h, wd, cin) = w.shape[0], x.shape
         flipped = w[::-1, ::-1]
         dx = nets._conv_by_xla(cotangent, jnp.swapaxes(flipped, 2, 3), stride)
-        cols = jnp.stack([cotangent[di:di + stride * (h - 1) + 1:stride,
-                                    dj:dj + stride * (wd - 1) + 1:stride]
-                          for di in range(k) for dj in range(k)], axis=2)
+        cols = nets._sliced_patches(cotangent, k, stride, h, wd)
         d_flipped = (x.reshape(h * wd, cin).T @ cols.reshape(h * wd, -1)).reshape(cin, k, k, -1)
         return dx, jnp.transpose(d_flipped, (1, 2, 0, 3))[::-1, ::-1]
 

@@ -109,18 +109,16 @@ def test_conv_gradient_by_patches_equals_xlas(stride, shape):
 def test_gathered_patches_equal_the_sliced_ones_bit_for_bit(stride, shape, kernel):
     """The reverse passes' one-gather patch matrix holds exactly the floats of the k*k slices
     (so the gradients did not change with it), in HWIO order, batched too."""
-    from envs.policies.nets import _conv_out, _patches
+    from envs.policies.nets import _conv_out, _patches, _sliced_patches
 
     x = jax.random.normal(jax.random.PRNGKey(14), (2,) + shape)
     ho, wo = _conv_out(shape[0], kernel, stride), _conv_out(shape[1], kernel, stride)
-
-    def sliced(a):
-        return jnp.concatenate([a[di:di + stride * (ho - 1) + 1:stride, dj:dj + stride * (wo - 1) + 1:stride]
-                                for di in range(kernel) for dj in range(kernel)], axis=-1)
-
-    gathered = jax.jit(jax.vmap(lambda a: _patches(a, kernel, stride, ho, wo)))(x)
+    gathered, sliced = (jax.jit(jax.vmap(lambda a, f=f: f(a, kernel, stride, ho, wo)))(x)
+                        for f in (_patches, _sliced_patches))
     assert gathered.shape == (2, ho, wo, kernel * kernel * shape[2])
-    np.testing.assert_array_equal(gathered, jax.vmap(sliced)(x))
+    np.testing.assert_array_equal(gathered, sliced)
+    patch = x[0, stride:stride + kernel, :kernel].reshape(-1)  # output pixel (1, 0): rows s..s+k-1
+    np.testing.assert_array_equal(gathered[0, 1, 0], patch)
 
 
 @pytest.mark.parametrize("stride,shape", [(1, (4, 5, 3)), (2, (5, 4, 2))])

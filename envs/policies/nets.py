@@ -51,16 +51,22 @@ def _conv_by_patches(x: Array, w: Array, stride: int) -> Array:
     """The same convolution as one matrix product: (H', W', k*k*Cin) patches @ (k*k*Cin, Cout)."""
     k, cin = w.shape[0], w.shape[2]
     ho, wo = _conv_out(x.shape[0], k, stride), _conv_out(x.shape[1], k, stride)
+    return _sliced_patches(x, k, stride, ho, wo) @ w.reshape(k * k * cin, -1)
+
+
+def _sliced_patches(x: Array, k: int, stride: int, ho: int, wo: int) -> Array:
+    """x: (H, W, C) -> (ho, wo, k*k*C) patches as k*k strided slices, concatenated; patch index
+    (di * k + dj) * C + c: HWIO's. Its transpose (pads added up) is the reverse passes' dx."""
     cols = [x[di:di + stride * (ho - 1) + 1:stride, dj:dj + stride * (wo - 1) + 1:stride, :]
-            for di in range(k) for dj in range(k)]  # patch index (di * k + dj) * Cin + c: HWIO's
-    return jnp.concatenate(cols, axis=-1) @ w.reshape(k * k * cin, -1)
+            for di in range(k) for dj in range(k)]
+    return jnp.concatenate(cols, axis=-1)
 
 
 def _patches(x: Array, k: int, stride: int, ho: int, wo: int) -> Array:
-    """x: (H, W, C) -> the (ho, wo, k*k*C) patch matrix of _conv_by_patches, as one gather.
+    """The floats of _sliced_patches as one gather, for the weight gradients' patch matrices.
 
-    Why: the same floats as its k*k slices and their concatenation, which XLA:CPU runs as k*k
-    separate copies; the U-Net's value_and_grad alone ran 0.86-0.94x this way (docs/vision.md)."""
+    Why: XLA:CPU runs the k*k slices as k*k separate copies; the U-Net's value_and_grad alone
+    ran 0.86-0.98x this way, bit for bit the same (benchmarks/bench_patches.py, docs/vision.md)."""
     h, wd, c = x.shape
     rows = np.arange(ho)[:, None, None, None] * stride + np.arange(k)[None, None, :, None]
     cols = np.arange(wo)[None, :, None, None] * stride + np.arange(k)[None, None, None, :]
