@@ -2,7 +2,8 @@
 
 Why: `envs.policies.nets._patches` builds the (ho, wo, k*k*C) patch matrix of a conv's (and a
 transposed conv's) weight gradient as one gather; before, it was k*k strided slices and their
-concatenation, which XLA:CPU runs as k*k separate copies. Side by side in one process (fresh
+concatenation (`_sliced_patches`, which the reverse passes use when it is put in `_patches`'
+place here), which XLA:CPU runs as k*k separate copies. Side by side in one process (fresh
 function objects per variant, interleaved calls, medians), single-threaded on one core as a chain
 actor or throughput worker, in both compile orders, and the gradients bit for bit the same.
 Run: .venv/bin/python benchmarks/bench_patches.py [--tasks a,b]  ->  benchmarks/results/patches.json
@@ -19,29 +20,6 @@ OUT = ROOT / "benchmarks" / "results" / "patches.json"
 LABELS = ("slices", "gather")
 
 
-def _sliced_reverse_passes():
-    """The two reverse passes as they were before `_patches` (the k*k slices), for comparison."""
-    import jax
-    import jax.numpy as jnp
-
-    from envs.policies import nets
-
-    def conv_bwd(stride, residuals, cotangent):
-        x, w = residuals
-        return jax.vjp(lambda a, b: nets._conv_by_patches(a, b, stride), x, w)[1](cotangent)
-
-    def conv_transpose_bwd(stride, forward, residuals, cotangent):
-        x, w = residuals
-        k, (h, wd, cin) = w.shape[0], x.shape
-        flipped = w[::-1, ::-1]
-        dx = nets._conv_by_xla(cotangent, jnp.swapaxes(flipped, 2, 3), stride)
-        cols = nets._sliced_patches(cotangent, k, stride, h, wd)
-        d_flipped = (x.reshape(h * wd, cin).T @ cols.reshape(h * wd, -1)).reshape(cin, k, k, -1)
-        return dx, jnp.transpose(d_flipped, (1, 2, 0, 3))[::-1, ::-1]
-
-    return conv_bwd, conv_transpose_bwd
-
-
 def measure(task_name: str, repeats: int) -> dict:
     import jax
     import jax.numpy as jnp
@@ -52,8 +30,7 @@ def measure(task_name: str, repeats: int) -> dict:
     from envs.grasp.task import affordance_mse, policy_network
     from envs.policies import nets
 
-    shipped = (nets._conv_valid_bwd, nets._conv_transpose_valid_bwd)
-    reverse_passes = {"slices": _sliced_reverse_passes(), "gather": shipped}
+    builders = {"slices": nets._sliced_patches, "gather": nets._patches}  # read while tracing
     task = make_task(task_name)
     k_theta, k_phi = jax.random.split(jax.random.PRNGKey(0))  # bench_vision's theta and phi
     theta, phi = task.init_theta(k_theta, 1)[0], task.sample_phi(k_phi, 1)[0]
@@ -76,9 +53,7 @@ def measure(task_name: str, repeats: int) -> dict:
         for order in (LABELS, LABELS[::-1]):
             fns, values = {}, {}
             for label in order:
-                conv_bwd, conv_transpose_bwd = reverse_passes[label]
-                nets._conv_valid.defvjp(nets._conv_valid_fwd, conv_bwd)  # read while tracing
-                nets._conv_transpose_valid.defvjp(nets._conv_transpose_valid_fwd, conv_transpose_bwd)
+                nets._patches = builders[label]
                 for case, (fn, args) in cases().items():
                     compiled = jax.jit(fn).lower(*args).compile()
                     values[label, case] = compiled(*args)
@@ -93,8 +68,7 @@ def measure(task_name: str, repeats: int) -> dict:
                     *(jax.tree_util.tree_leaves(values[label, case]) for label in LABELS)))
                 result["bit_identical"][case] = result["bit_identical"].get(case, True) and same
     finally:
-        nets._conv_valid.defvjp(nets._conv_valid_fwd, shipped[0])
-        nets._conv_transpose_valid.defvjp(nets._conv_transpose_valid_fwd, shipped[1])
+        nets._patches = builders["gather"]
     return result
 
 
