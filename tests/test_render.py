@@ -355,3 +355,40 @@ def test_compacted_march_equals_the_full_march():
     with pytest.raises(ValueError, match="march_chunk"):
         trace.march(lambda p: jnp.zeros_like(p[0]), jnp.zeros(3), dirs, t_near, t_near + 1.0,
                     steps=20, compact_after=3, chunk=0)
+
+
+def test_restaged_march_equals_the_full_march_and_min_step_stops_converged_rays():
+    """RenderConfig.march_restages compacts the still-moving rays again at later steps (chunks
+    of 16 and 8 here, several each): the full march's depths, under vmap too. march_min_step
+    also stops the rays whose last step was below it: their depth moves by about that much."""
+    import dataclasses
+    import importlib
+
+    trace = importlib.import_module("envs.render.trace")
+    staged = dataclasses.replace(CFG, march_compact_after=4, march_chunk=64,
+                                 march_restages=((10, 16), (20, 8)))
+    centers = np.asarray([[5.0, 0.5, 1.0], [4.0, -0.8, 0.6], [6.5, 1.5, 1.4]])
+    with jax.enable_x64(True):
+        cam = camera64()
+        scenes = [sphere_scene(arr(*c), 1.1, car_pose=(7.0, -1.5, 0.4)) for c in centers]
+        full = jax.jit(lambda s: render_depth(s, cam, CFG))
+        reference = np.stack([np.asarray(full(s)) for s in scenes])
+        batched = jax.tree_util.tree_map(lambda *x: jnp.stack(x), *scenes)
+        for cfg, tol in ((staged, 1e-12), (dataclasses.replace(staged, march_min_step=1e-7), 1e-5)):
+            fast = jax.jit(lambda s, cfg=cfg: render_depth(s, cam, cfg))
+            for s, ref in zip(scenes, reference):
+                np.testing.assert_allclose(np.asarray(fast(s)), ref, rtol=0, atol=tol)
+            np.testing.assert_allclose(np.asarray(jax.jit(jax.vmap(fast))(batched)), reference,
+                                       rtol=0, atol=tol)
+
+    t_near = jnp.linspace(0.1, 1.0, 40).reshape(5, 8)
+    dirs = tuple(jnp.full((5, 8), v) for v in (1.0, 0.0, 0.0))
+    zero = lambda p: jnp.zeros_like(p[0])  # noqa: E731
+    for restages, message in ((((3, 8),), "after the one before"), (((25, 8),), "below march_steps"),
+                              (((8, 0),), "chunks must be >= 1")):
+        with pytest.raises(ValueError, match=message):
+            trace.march(zero, jnp.zeros(3), dirs, t_near, t_near + 1.0, steps=20, compact_after=3,
+                        chunk=16, restages=restages)
+    with pytest.raises(ValueError, match="march_min_step"):
+        trace.march(zero, jnp.zeros(3), dirs, t_near, t_near + 1.0, steps=20, compact_after=3,
+                    chunk=16, min_step=-1.0)

@@ -17,6 +17,8 @@ class RenderConfig:
     march_steps: int = 48            # fixed sphere-tracing budget for primary rays
     march_compact_after: int = 0     # > 0: after this many steps only the still-moving rays march
     march_chunk: int = 512           # on, this many at a time (trace.march); 0: all rays, all steps
+    march_restages: tuple = ()       # later ((step, chunk), ...): compact the still-moving rays again
+    march_min_step: float = 0.0      # at a compaction, rays whose last step was at most this stop too
     shadow_steps: int = 16           # fixed budget of the soft-shadow march (0: no shadows)
     hard_min_shadow: bool = False    # the shadow march samples the exact min union (no exp per
                                      # term; equal to the smooth one away from junctions)

@@ -61,7 +61,7 @@ def trace(scene: Scene, camera: Camera, cfg: RenderConfig) -> Hits:
     t_far = jnp.minimum(slab_exit(o_c[2], d_c[2], cfg.scene_top, cfg.max_dist), const(t_ground))
     t_near = jnp.minimum(jnp.maximum(slab_entry(o_c[2], d_c[2], cfg.scene_top), cfg.t_min), t_far)
     t0 = march(dist_march, o_c, d_c, t_near, t_far, cfg.march_steps, cfg.march_compact_after,
-               cfg.march_chunk)
+               cfg.march_chunk, cfg.march_restages, cfg.march_min_step)
     on_object = dist_c(along(o_c, d_c, t0)) < cfg.hit_tol
     # the implicit correction (trace.refine_hit), split so that the backward pass recomputes one
     # scene evaluation (f at the hit) and not the slope's two (they carry no gradient)

@@ -53,13 +53,17 @@ def slab_entry(z0, dz: Array, top: float | None) -> Array:
 
 
 def march(dist: DistanceFn, origin, dirs: Vec3, t_near: Array, t_far: Array, steps: int,
-          compact_after: int = 0, chunk: int = 512) -> Array:
+          compact_after: int = 0, chunk: int = 512, restages: tuple = (),
+          min_step: float = 0.0) -> Array:
     """Sphere tracing: t <- min(t + f(o + t d), t_far), `steps` times (call under stop_gradient).
 
     compact_after > 0: every ray takes the first `compact_after` steps; then only the rays whose
     last step still moved them take the remaining ones, `chunk` rays at a time (a ray whose step
     left t unchanged is a fixed point of the march). Same t in exact arithmetic; the rounding may
     differ by an ulp from the full march, because XLA compiles the two loops differently.
+    restages: later (step, chunk) pairs, each a new compaction of the rays still moving then.
+    min_step > 0: a ray whose last step moved it by at most min_step also stops at a compaction
+    (a converging hit whose remaining steps are each below it; 0: only rays that stayed put).
     Compaction needs one origin (3,) for all rays (a camera), not a Vec3 of per-ray origins."""
     def body(t, far, dirs_):
         return jnp.minimum(t + dist(along(origin, dirs_, t)), far)
@@ -70,31 +74,62 @@ def march(dist: DistanceFn, origin, dirs: Vec3, t_near: Array, t_far: Array, ste
         return jax.lax.fori_loop(0, steps, lambda _, t: body(t, t_far, dirs), t_near)
     if isinstance(origin, tuple) or jnp.shape(origin) != (3,):
         raise ValueError("a compacted march takes one origin of shape (3,), not per-ray origins")
+    stages = ((compact_after, chunk),) + tuple(tuple(st) for st in restages)
+    _check_stages(stages, steps, min_step)
     t = jax.lax.fori_loop(0, compact_after - 1, lambda _, t: body(t, t_far, dirs), t_near)
     t_next = body(t, t_far, dirs)
     shape = t_next.shape
     flat_t, flat_far = t_next.reshape(-1), jnp.broadcast_to(t_far, shape).reshape(-1)
     flat_dirs = tuple(jnp.broadcast_to(d, shape).reshape(-1) for d in dirs)
-    moving = (t_next != t).reshape(-1)
+    flat_prev = t.reshape(-1)  # each ray's t one step before flat_t
     n = flat_t.shape[0]
-    chunks = -(-n // chunk)
-    # indices of the moving rays first, padded with n (no ray) to whole chunks
-    order = jnp.nonzero(moving, size=chunks * chunk, fill_value=n)[0].astype(jnp.int32)
-    n_moving = jnp.sum(moving, dtype=jnp.int32)
+    ends = [start for start, _ in stages[1:]] + [steps]
+    for (start, size), end in zip(stages, ends):
+        last = end == steps
+        if min_step > 0.0:
+            moving = jnp.abs(flat_t - flat_prev) > min_step
+        else:
+            moving = flat_t != flat_prev
+        # indices of the moving rays first, padded with n (no ray) to whole chunks
+        order = jnp.nonzero(moving, size=-(-n // size) * size, fill_value=n)[0].astype(jnp.int32)
+        n_moving = jnp.sum(moving, dtype=jnp.int32)
 
-    def one_chunk(carry):
-        i, ts = carry
-        idx = jax.lax.dynamic_slice(order, (i * chunk,), (chunk,))
-        sub_dirs = tuple(d.at[idx].get(mode="fill", fill_value=0.0) for d in flat_dirs)
-        sub_far = flat_far.at[idx].get(mode="fill", fill_value=0.0)
-        sub_t = ts.at[idx].get(mode="fill", fill_value=0.0)
-        sub_t = jax.lax.fori_loop(0, steps - compact_after, lambda _, t: body(t, sub_far, sub_dirs),
-                                  sub_t)
-        return i + 1, ts.at[idx].set(sub_t, mode="drop")
+        def one_chunk(carry, order=order, size=size, steps_here=end - start, last=last):
+            i, ts = carry[:2]
+            idx = jax.lax.dynamic_slice(order, (i * size,), (size,))
+            sub_dirs = tuple(d.at[idx].get(mode="fill", fill_value=0.0) for d in flat_dirs)
+            sub_far = flat_far.at[idx].get(mode="fill", fill_value=0.0)
+            sub_t = ts.at[idx].get(mode="fill", fill_value=0.0)
+            run = lambda k, t: jax.lax.fori_loop(0, k, lambda _, t: body(t, sub_far, sub_dirs), t)  # noqa: E731
+            if last:
+                return i + 1, ts.at[idx].set(run(steps_here, sub_t), mode="drop")
+            sub_prev = run(steps_here - 1, sub_t)
+            return (i + 1, ts.at[idx].set(body(sub_prev, sub_far, sub_dirs), mode="drop"),
+                    carry[2].at[idx].set(sub_prev, mode="drop"))
 
-    _, flat_t = jax.lax.while_loop(lambda c: c[0] * chunk < n_moving, one_chunk,
-                                   (jnp.int32(0), flat_t))
+        def more(carry, size=size, n_moving=n_moving):
+            return carry[0] * size < n_moving
+
+        if last:
+            _, flat_t = jax.lax.while_loop(more, one_chunk, (jnp.int32(0), flat_t))
+        else:  # a ray that stops here must not count as moving at the next compaction
+            prev = jnp.where(moving, flat_prev, flat_t)
+            _, flat_t, flat_prev = jax.lax.while_loop(more, one_chunk, (jnp.int32(0), flat_t, prev))
     return flat_t.reshape(shape)
+
+
+def _check_stages(stages: tuple, steps: int, min_step: float) -> None:
+    """The compactions' (step, chunk) pairs: steps increasing inside (0, steps), chunks >= 1."""
+    if min_step < 0.0:
+        raise ValueError(f"march_min_step must be >= 0, got {min_step}")
+    previous = 0
+    for start, size in stages:
+        if not previous < start < steps:
+            raise ValueError(f"march_restages {stages[1:]}: each step must lie after the one before "
+                             f"(march_compact_after first) and below march_steps={steps}")
+        if size < 1:
+            raise ValueError(f"march_restages {stages[1:]}: chunks must be >= 1, got {size}")
+        previous = start
 
 
 def refine_hit(dist: DistanceFn, dist_const: DistanceFn, origin, dirs: Vec3, t0: Array,
