@@ -116,6 +116,27 @@ def test_box_marches_the_exact_min_union_and_sees_the_smooth_one():
             assert np.sum(depth_error > 1e-2) >= 8, np.sum(depth_error > 1e-2)
 
 
+def test_mug_march_schedule_sees_what_one_compaction_sees():
+    """The mug marches with three compactions and stops rays whose last step was below 1e-5 m
+    (envs/grasp/scene.MARCH_SCHEDULE): on prior draws its depth and affordance equal those of
+    one compaction after 16 steps (the box's schedule) to well under a millimetre."""
+    kind = "mug"
+    phis = make_grasp_task("grasp_mug", render=CHEAP[kind], theta0=THETA).sample_phi(
+        jax.random.PRNGKey(9), 8)
+    cfg = gs.render_config(kind)
+    assert cfg.march_restages and cfg.march_min_step > 0
+    one = dataclasses.replace(cfg, march_compact_after=16, march_chunk=256, march_restages=(),
+                              march_min_step=0.0)
+    staged, reference = (jax.jit(jax.vmap(lambda p, c=c: gs.observe(kind, p, c)))(phis)
+                         for c in (cfg, one))
+    depth_error = np.abs(np.asarray(staged.depth) - np.asarray(reference.depth))
+    assert depth_error.max() < 2e-4, depth_error.max()
+    assert np.sum(depth_error > 1e-6) <= 8, np.sum(depth_error > 1e-6)
+    aff_error = np.abs(np.asarray(staged.affordance) - np.asarray(reference.affordance))
+    assert aff_error.max() < 1e-3, aff_error.max()
+    assert gs.render_config(kind, march_steps=24).march_restages == ((16, 128),)
+
+
 def test_simulate_cost_formula_and_jit_matches_eager():
     """A network that predicts ~0 everywhere costs mean(true affordance^2), which fails J*;
     simulate runs eagerly here and its cost equals the jitted cost."""

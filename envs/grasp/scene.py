@@ -54,18 +54,33 @@ FINGERS = {"mug": ((0.45, 0.05, 0.21), (0.45, -0.05, 0.21)),
 # turns rays that graze it into misses under the exact min (609 of 409,600 pixels over 1 mm on
 # 100 test samples, up to 1.3 m; docs/vision.md, Speed).
 HARD_MIN_MARCH = {"box": True, "mug": False}
+# Which rays march on when (trace.march). The box: after 16 steps the rays still moving, 256 at
+# a time. The mug, whose smooth march costs more per step: compactions after 8, 16 and 40 steps
+# (512, 128, 64 at a time), and rays whose last step was at most 1e-5 m (converging hits) stop
+# there. Its render in 0.69x the time; on 100 test samples no depth moves by 1 mm (at most
+# 7.7e-5 m, 20 of 409,600 pixels over 1e-6 m; benchmarks/bench_march_schedule.py, docs/vision.md).
+# The box's render took 1.19x with the mug's schedule, so it keeps its one compaction.
+MARCH_SCHEDULE = {
+    "box": dict(march_compact_after=16, march_chunk=256),
+    "mug": dict(march_compact_after=8, march_chunk=512, march_restages=((16, 128), (40, 64)),
+                march_min_step=1e-5),
+}
 
 
 def render_config(kind: str, **overrides) -> RenderConfig:
     """The `kind` scene's render: 64 x 64, 100 march steps, max 20 m, sharpness 50 (spec 3.7);
-    no shadows (depth only). After 16 steps only the rays still moving march on (a median 360-540
-    of 4096, 256 at a time): the same 100-step march, the render in about half the time."""
+    no shadows (depth only); the march compacted as MARCH_SCHEDULE says (the same 100-step
+    march, the render in about half the time). A shorter `march_steps` keeps the compactions
+    that come before it (unless `march_restages` is given too)."""
     if kind not in OBJECTS:
         raise ValueError(f"unknown grasp object {kind!r}; known: {', '.join(OBJECTS)}")
-    base = dict(width=64, height=64, march_steps=100, march_compact_after=16, march_chunk=256,
-                shadow_steps=0, sharpness=SCENE_SHARPNESS, max_dist=20.0, scene_top=SCENE_TOP,
-                miss_depth=0.0, hard_min_march=HARD_MIN_MARCH[kind])
+    base = dict(width=64, height=64, march_steps=100, shadow_steps=0, sharpness=SCENE_SHARPNESS,
+                max_dist=20.0, scene_top=SCENE_TOP, miss_depth=0.0, hard_min_march=HARD_MIN_MARCH[kind],
+                **MARCH_SCHEDULE[kind])
     base.update(overrides)
+    if "march_restages" not in overrides:
+        base["march_restages"] = tuple(st for st in base.get("march_restages", ())
+                                       if st[0] < base["march_steps"])
     return RenderConfig(**base)
 
 
