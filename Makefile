@@ -97,6 +97,7 @@ bench: setup
 	$(PY) benchmarks/bench_vision.py
 	$(PY) benchmarks/bench_march.py
 	$(PY) benchmarks/bench_march_union.py
+	$(PY) benchmarks/bench_march_schedule.py
 	$(PY) benchmarks/bench_grasp_floor.py
 	$(PY) benchmarks/bench_unet_impls.py
 	$(PY) benchmarks/bench_unflatten.py

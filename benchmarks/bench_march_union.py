@@ -19,7 +19,9 @@ sys.path.insert(0, str(ROOT))
 OUT = ROOT / "benchmarks" / "results" / "march_union.json"
 
 
-def measure(task_name: str, repeats: int) -> dict:
+def compare_renders(task_name: str, configs: dict, repeats: int) -> dict:
+    """Two grasp renders `configs` = {label_a: cfg, label_b: cfg}, side by side: ms of each case,
+    the ratios b / a, and how far the two depth images are apart on 100 test samples."""
     import jax
     import numpy as np
 
@@ -30,8 +32,6 @@ def measure(task_name: str, repeats: int) -> dict:
     from radium_core.keys import init_keys
 
     kind = KINDS[task_name]
-    configs = {"smooth": gs.render_config(kind, hard_min_march=False),
-               "exact_min": gs.render_config(kind, hard_min_march=True)}
     k_theta, k_phi = jax.random.split(jax.random.PRNGKey(0))  # bench_vision's theta and phi
     fns, depths = {}, {}
     for label, cfg in configs.items():
@@ -48,12 +48,23 @@ def measure(task_name: str, repeats: int) -> dict:
         test_phis = task.sample_phi(init_keys(0).test_set, 100)
         depths[label] = np.asarray(jax.jit(jax.vmap(lambda p, c=cfg: gs.observe(kind, p, c).depth))(test_phis))
     ms = interleaved_medians(fns, repeats)
-    error = np.abs(depths["exact_min"] - depths["smooth"])
-    cases = [k[len("smooth_"):] for k in fns if k.startswith("smooth_")]
-    return {"ms": ms, "ratio_exact_min_over_smooth": {c: ms[f"exact_min_{c}"] / ms[f"smooth_{c}"] for c in cases},
+    a, b = configs
+    error = np.abs(depths[b] - depths[a])
+    cases = [k[len(a) + 1:] for k in fns if k.startswith(a + "_")]
+    return {"ms": ms, f"ratio_{b}_over_{a}": {c: ms[f"{b}_{c}"] / ms[f"{a}_{c}"] for c in cases},
             "depth_difference_100_test_samples": {
                 "max_m": float(error.max()), "pixels_over_1mm": int((error > 1e-3).sum()),
-                "pixels": int(error.size)},
+                "pixels_over_1um": int((error > 1e-6).sum()), "pixels": int(error.size)}}
+
+
+def measure(task_name: str, repeats: int) -> dict:
+    import envs.grasp.scene as gs
+    from envs.grasp.task import KINDS
+
+    kind = KINDS[task_name]
+    configs = {"smooth": gs.render_config(kind, hard_min_march=False),
+               "exact_min": gs.render_config(kind, hard_min_march=True)}
+    return {**compare_renders(task_name, configs, repeats),
             "shipped": "exact_min" if gs.HARD_MIN_MARCH[kind] else "smooth"}
 
 
