@@ -33,12 +33,9 @@ def measure(task_name: str, repeats: int) -> dict:
 
 
 def describe(r: dict) -> str:
-    d = r["depth_difference_100_test_samples"]
-    ms = r["ms"]
-    return ("; ".join(f"{c} {ms['one_compaction_' + c]:.2f} -> {ms['staged_' + c]:.2f} ms ({x:.2f}x)"
-                      for c, x in r["ratio_staged_over_one_compaction"].items())
-            + f"; depth apart by up to {d['max_m']:.1e} m, {d['pixels_over_1mm']} of {d['pixels']} "
-              f"pixels over 1 mm, {d['pixels_over_1um']} over 1 um; shipped: {r['shipped']}")
+    from bench_march_union import describe_renders
+
+    return describe_renders(r, "one_compaction", "staged")
 
 
 def main() -> int:

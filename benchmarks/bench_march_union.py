@@ -68,12 +68,17 @@ def measure(task_name: str, repeats: int) -> dict:
             "shipped": "exact_min" if gs.HARD_MIN_MARCH[kind] else "smooth"}
 
 
-def describe(r: dict) -> str:
-    d = r["depth_difference_100_test_samples"]
-    return ("; ".join(f"{c} {r['ms']['smooth_' + c]:.2f} -> {r['ms']['exact_min_' + c]:.2f} ms ({x:.2f}x)"
-                      for c, x in r["ratio_exact_min_over_smooth"].items())
+def describe_renders(r: dict, a: str, b: str) -> str:
+    """One line for compare_renders' result `r` of the renders labelled a and b."""
+    d, ms = r["depth_difference_100_test_samples"], r["ms"]
+    return ("; ".join(f"{c} {ms[f'{a}_{c}']:.2f} -> {ms[f'{b}_{c}']:.2f} ms ({x:.2f}x)"
+                      for c, x in r[f"ratio_{b}_over_{a}"].items())
             + f"; depth apart by up to {d['max_m']:.1e} m, {d['pixels_over_1mm']} of {d['pixels']} "
-              f"pixels over 1 mm; shipped: {r['shipped']}")
+              f"pixels over 1 mm, {d['pixels_over_1um']} over 1 um; shipped: {r['shipped']}")
+
+
+def describe(r: dict) -> str:
+    return describe_renders(r, "smooth", "exact_min")
 
 
 def main() -> int:
