@@ -360,7 +360,7 @@ def test_compacted_march_equals_the_full_march():
 def test_restaged_march_equals_the_full_march_and_min_step_stops_converged_rays():
     """RenderConfig.march_restages compacts the still-moving rays again at later steps (chunks
     of 16 and 8 here, several each): the full march's depths, under vmap too. march_min_step
-    also stops the rays whose last step was below it: their depth moves by about that much."""
+    also stops the rays whose last step was below it: some depths move, by well under 1e-5."""
     import dataclasses
     import importlib
 
@@ -374,12 +374,14 @@ def test_restaged_march_equals_the_full_march_and_min_step_stops_converged_rays(
         full = jax.jit(lambda s: render_depth(s, cam, CFG))
         reference = np.stack([np.asarray(full(s)) for s in scenes])
         batched = jax.tree_util.tree_map(lambda *x: jnp.stack(x), *scenes)
+        depths = {}
         for cfg, tol in ((staged, 1e-12), (dataclasses.replace(staged, march_min_step=1e-7), 1e-5)):
             fast = jax.jit(lambda s, cfg=cfg: render_depth(s, cam, cfg))
-            for s, ref in zip(scenes, reference):
-                np.testing.assert_allclose(np.asarray(fast(s)), ref, rtol=0, atol=tol)
+            depths[cfg.march_min_step] = np.stack([np.asarray(fast(s)) for s in scenes])
+            np.testing.assert_allclose(depths[cfg.march_min_step], reference, rtol=0, atol=tol)
             np.testing.assert_allclose(np.asarray(jax.jit(jax.vmap(fast))(batched)), reference,
                                        rtol=0, atol=tol)
+        assert not np.array_equal(depths[1e-7], depths[0.0])  # some rays did stop early
 
     t_near = jnp.linspace(0.1, 1.0, 40).reshape(5, 8)
     dirs = tuple(jnp.full((5, 8), v) for v in (1.0, 0.0, 0.0))

@@ -69,9 +69,10 @@ MARCH_SCHEDULE = {
 
 def render_config(kind: str, **overrides) -> RenderConfig:
     """The `kind` scene's render: 64 x 64, 100 march steps, max 20 m, sharpness 50 (spec 3.7);
-    no shadows (depth only); the march compacted as MARCH_SCHEDULE says (the same 100-step
-    march, the render in about half the time). A shorter `march_steps` keeps the compactions
-    that come before it (unless `march_restages` is given too)."""
+    no shadows (depth only); the march compacted as MARCH_SCHEDULE says (the render in about
+    half the time; the box's is the same 100-step march, the mug's stops converged hits a few
+    steps early, within 1e-4 m). A shorter `march_steps` keeps the compactions that come before
+    it (unless `march_restages` is given too)."""
     if kind not in OBJECTS:
         raise ValueError(f"unknown grasp object {kind!r}; known: {', '.join(OBJECTS)}")
     base = dict(width=64, height=64, march_steps=100, shadow_steps=0, sharpness=SCENE_SHARPNESS,
