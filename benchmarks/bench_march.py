@@ -47,13 +47,15 @@ def compare(name: str, repeats: int, batch: int) -> dict:
 
     compacted = make_task(name)
     # the task's own render (the box's exact-min march included), only uncompacted
-    full = make_grasp_task(name, render=gs.render_config(KINDS[name], march_compact_after=0))
+    full = make_grasp_task(name, render=gs.render_config(KINDS[name], march_compact_after=0,
+                                                         march_restages=(), march_min_step=0.0))
     theta = compacted.init_theta(init_keys(0).init_theta, 1)[0]
     test_phis = compacted.sample_phi(init_keys(0).test_set, batch)
     k_phi = jax.random.split(jax.random.PRNGKey(0))[1]  # bench_vision's phi
     out = {"render": {"full": {"march_steps": full.metadata["render"]["march_steps"]},
                       "compacted": {k: compacted.metadata["render"][k]
-                                    for k in ("march_steps", "march_compact_after", "march_chunk")}}}
+                                    for k in ("march_steps", "march_compact_after", "march_chunk",
+                                              "march_restages", "march_min_step")}}}
     cases = {"bench_vision_phi": compacted.sample_phi(k_phi, 1)[0], "test_sample_0": test_phis[0]}
     for label, phi in cases.items():
         fwd = interleaved_medians([jax.jit(t.cost) for t in (full, compacted)], (theta, phi), repeats)

@@ -394,3 +394,6 @@ def test_restaged_march_equals_the_full_march_and_min_step_stops_converged_rays(
     with pytest.raises(ValueError, match="march_min_step"):
         trace.march(zero, jnp.zeros(3), dirs, t_near, t_near + 1.0, steps=20, compact_after=3,
                     chunk=16, min_step=-1.0)
+    with pytest.raises(ValueError, match="need a first compaction"):
+        trace.march(zero, jnp.zeros(3), dirs, t_near, t_near + 1.0, steps=20, compact_after=0,
+                    restages=((8, 16),))

@@ -71,6 +71,9 @@ def march(dist: DistanceFn, origin, dirs: Vec3, t_near: Array, t_far: Array, ste
     if compact_after > 0 and chunk < 1:
         raise ValueError(f"march_chunk must be >= 1 when march_compact_after > 0, got {chunk}")
     if not 0 < compact_after < steps:
+        if restages:
+            raise ValueError(f"march_restages {tuple(restages)} need a first compaction: "
+                             f"0 < march_compact_after < march_steps={steps}, got {compact_after}")
         return jax.lax.fori_loop(0, steps, lambda _, t: body(t, t_far, dirs), t_near)
     if isinstance(origin, tuple) or jnp.shape(origin) != (3,):
         raise ValueError("a compacted march takes one origin of shape (3,), not per-ray origins")
