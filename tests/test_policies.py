@@ -121,6 +121,25 @@ def test_gathered_patches_equal_the_sliced_ones_bit_for_bit(stride, shape, kerne
     np.testing.assert_array_equal(gathered[0, 1, 0], patch)
 
 
+@pytest.mark.parametrize("stride,shape,kernel", [(1, (9, 8, 3), 3), (2, (64, 64, 1), 7), (2, (29, 29, 2), 7),
+                                                 (3, (10, 13, 1), 4), (2, (12, 11, 2), 4)])
+def test_patch_cotangents_placed_by_phase_equal_jaxs_transpose_bit_for_bit(stride, shape, kernel):
+    """The conv's dx (patch cotangents added into place phase by phase) holds exactly the floats of
+    JAX's transpose of the k*k slices, uncovered edge rows zero, batched too."""
+    from envs.policies.nets import _conv_out, _patch_cotangents_to_image, _sliced_patches
+
+    ho, wo = _conv_out(shape[0], kernel, stride), _conv_out(shape[1], kernel, stride)
+    x = jnp.zeros(shape)
+    ct = jax.random.normal(jax.random.PRNGKey(15), (2, ho, wo, kernel * kernel * shape[2]))
+    by_jax = jax.jit(jax.vmap(lambda g: jax.vjp(
+        lambda a: _sliced_patches(a, kernel, stride, ho, wo), x)[1](g)[0]))(ct)
+    placed = jax.jit(jax.vmap(lambda g: _patch_cotangents_to_image(
+        g.reshape(ho * wo, -1), shape, kernel, stride, ho, wo)))(ct)
+    assert placed.shape == (2,) + shape
+    np.testing.assert_array_equal(placed, by_jax)
+    assert float(jnp.max(jnp.abs(placed[0, 0]))) > 0  # the first row is covered
+
+
 @pytest.mark.parametrize("stride,shape", [(1, (4, 5, 3)), (2, (5, 4, 2))])
 def test_conv_transpose_gradient_by_hand_equals_xlas(stride, shape):
     """conv_transpose2d's hand-written reverse pass against XLA's own gradient of the transposed

@@ -47,16 +47,10 @@ def _conv_by_xla(x: Array, w: Array, stride: int) -> Array:
                                         dimension_numbers=_DIMS)[0]
 
 
-def _conv_by_patches(x: Array, w: Array, stride: int) -> Array:
-    """The same convolution as one matrix product: (H', W', k*k*Cin) patches @ (k*k*Cin, Cout)."""
-    k, cin = w.shape[0], w.shape[2]
-    ho, wo = _conv_out(x.shape[0], k, stride), _conv_out(x.shape[1], k, stride)
-    return _sliced_patches(x, k, stride, ho, wo) @ w.reshape(k * k * cin, -1)
-
-
 def _sliced_patches(x: Array, k: int, stride: int, ho: int, wo: int) -> Array:
     """x: (H, W, C) -> (ho, wo, k*k*C) patches as k*k strided slices, concatenated; patch index
-    (di * k + dj) * C + c: HWIO's. Its transpose (pads added up) is the reverse passes' dx."""
+    (di * k + dj) * C + c: HWIO's. The conv is patches @ w (k*k*Cin, Cout); the reverse pass
+    builds its transposes (_patches, _patch_cotangents_to_image) without these slices."""
     cols = [x[di:di + stride * (ho - 1) + 1:stride, dj:dj + stride * (wo - 1) + 1:stride, :]
             for di in range(k) for dj in range(k)]
     return jnp.concatenate(cols, axis=-1)
@@ -89,13 +83,28 @@ def _conv_valid_fwd(x, w, stride):
 
 
 def _conv_valid_bwd(stride, residuals, cotangent):
-    """dx through the patch product's transpose (pads added up); dw from the gathered patches."""
+    """dx: the patch cotangents g @ w^T added into place phase by phase; dw from the gathered patches."""
     x, w = residuals
-    k, cin = w.shape[0], w.shape[2]
-    dx = jax.vjp(lambda a: _conv_by_patches(a, w, stride), x)[1](cotangent)[0]
-    cols = _patches(x, k, stride, cotangent.shape[0], cotangent.shape[1])
+    k, cin, cout = w.shape[0], w.shape[2], w.shape[3]
+    ho, wo = cotangent.shape[0], cotangent.shape[1]
+    dx = _patch_cotangents_to_image(cotangent.reshape(ho * wo, cout) @ w.reshape(k * k * cin, cout).T,
+                                    x.shape, k, stride, ho, wo)
+    cols = _patches(x, k, stride, ho, wo)
     dw = jax.vjp(lambda b: cols @ b.reshape(k * k * cin, -1), w)[1](cotangent)[0]
     return dx, dw
+
+
+def _patch_cotangents_to_image(patch_ct: Array, x_shape: tuple, k: int, stride: int, ho: int,
+                               wo: int) -> Array:
+    """patch_ct: (ho wo, k k C), the cotangent of _sliced_patches' output -> its input's (H, W, C).
+
+    Why: JAX's own transpose pads each of the k*k slices to the full image and adds them up; added
+    into place one output phase at a time (1/stride^2 of the pixels each), the floats are the same,
+    summed in the same order (the last tap first, as reverse mode adds them), and for the grasp
+    U-Net's encoders the rollout's value_and_grad ran 0.97-0.98x (docs/vision.md)."""
+    h, wd, c = x_shape
+    placed = _place_taps(patch_ct.reshape(ho, wo, k, k, c), stride, last_tap_first=True)
+    return jnp.pad(placed, ((0, h - placed.shape[0]), (0, wd - placed.shape[1]), (0, 0)))
 
 
 _conv_valid.defvjp(_conv_valid_fwd, _conv_valid_bwd)
@@ -127,22 +136,29 @@ def _conv_transpose_by_matmul(x: Array, w: Array, stride: int) -> Array:
     k, cin, cout = w.shape[0], w.shape[2], w.shape[3]
     h, wd = x.shape[0], x.shape[1]
     taps = jnp.transpose(w[::-1, ::-1], (2, 0, 1, 3)).reshape(cin, k * k * cout)  # y[s i + d] += x[i] w[k-1-d]
-    y = (x.reshape(h * wd, cin) @ taps).reshape(h, wd, k, k, cout)
+    return _place_taps((x.reshape(h * wd, cin) @ taps).reshape(h, wd, k, k, cout), stride)
+
+
+def _place_taps(y: Array, stride: int, last_tap_first: bool = False) -> Array:
+    """y: (h, w, k, k, C) tap blocks -> out: ((h-1) s + k, (w-1) s + k, C), out[s i + d] += y[i, d],
+    built one output phase r at a time: out[s a + r] = sum_q y[a - q, s q + r]. Taps are added
+    in (d_row, d_col) order, or reversed with last_tap_first, each phase starting from zeros."""
+    h, wd, k, c = y.shape[0], y.shape[1], y.shape[2], y.shape[4]
     out_h, out_w = (h - 1) * stride + k, (wd - 1) * stride + k
     rows_a, cols_b = -(-out_h // stride), -(-out_w // stride)  # rows and columns of one phase
     phase_rows = []
     for ri in range(stride):
         phase_cols = []
         for rj in range(stride):
-            acc = jnp.zeros((rows_a, cols_b, cout), y.dtype)
-            for qi in range(-(-(k - ri) // stride)):
-                for qj in range(-(-(k - rj) // stride)):
-                    acc = acc + jnp.pad(y[:, :, stride * qi + ri, stride * qj + rj],
-                                        ((qi, rows_a - h - qi), (qj, cols_b - wd - qj), (0, 0)))
+            taps = [(qi, qj) for qi in range(-(-(k - ri) // stride)) for qj in range(-(-(k - rj) // stride))]
+            acc = jnp.zeros((rows_a, cols_b, c), y.dtype)
+            for qi, qj in (taps[::-1] if last_tap_first else taps):
+                acc = acc + jnp.pad(y[:, :, stride * qi + ri, stride * qj + rj],
+                                    ((qi, rows_a - h - qi), (qj, cols_b - wd - qj), (0, 0)))
             phase_cols.append(acc)
-        phase_rows.append(jnp.stack(phase_cols, axis=2))  # (rows_a, cols_b, stride, Cout)
-    out = jnp.stack(phase_rows, axis=1)  # (rows_a, stride, cols_b, stride, Cout)
-    return out.reshape(rows_a * stride, cols_b * stride, cout)[:out_h, :out_w]
+        phase_rows.append(jnp.stack(phase_cols, axis=2))  # (rows_a, cols_b, stride, C)
+    out = jnp.stack(phase_rows, axis=1)  # (rows_a, stride, cols_b, stride, C)
+    return out.reshape(rows_a * stride, cols_b * stride, c)[:out_h, :out_w]
 
 
 _TRANSPOSE_FORWARDS = {"xla": _conv_transpose_by_xla, "matmul": _conv_transpose_by_matmul}
