@@ -171,6 +171,32 @@ def test_conv_transpose_by_matmul_equals_xlas(stride, shape, kernel):
         np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-5)
 
 
+def test_weight_grad_forms_agree_and_are_validated():
+    """conv2d's two weight-gradient products are the same gradient to round-off (batched, inside a
+    scan), and the U-Net's encoders use the chosen one; unknown choices name the options."""
+    from envs.policies.nets import _conv_by_xla
+
+    x = jax.random.normal(jax.random.PRNGKey(16), (3, 11, 10, 2))
+    w = jax.random.normal(jax.random.PRNGKey(17), (3, 3, 2, 4))
+    probe = jax.random.normal(jax.random.PRNGKey(18), (3,) + conv2d(x[0], w, 0.0, 2).shape)
+    _assert_same_scan_gradients(lambda a, b: conv2d(a, b, jnp.zeros(4), 2, "g_t_patches"),
+                                lambda a, b: _conv_by_xla(a, b, 2), x, w, probe)
+    image = jax.random.uniform(jax.random.PRNGKey(19), (64, 64, 1))
+    nets = {form: make_unet(encoder_weight_grad=form) for form in ("patches_t_g", "g_t_patches")}
+    flat = nets["patches_t_g"].init(jax.random.PRNGKey(20))
+    grads = {form: jax.grad(lambda th, im, n=n: jnp.sum(n.apply(th, im)[0] ** 2), argnums=(0, 1))(flat, image)
+             for form, n in nets.items()}
+    for a, b in zip(grads["patches_t_g"], grads["g_t_patches"]):
+        np.testing.assert_allclose(a, b, rtol=2e-5, atol=1e-7)
+    hlo = jax.jit(jax.grad(lambda th: jnp.sum(nets["g_t_patches"].apply(th, image)[0]))).lower(flat).as_text()
+    assert hlo.count("optimization_barrier") == 3  # one per encoder
+    assert make_unet().info["encoder_weight_grad"] == "g_t_patches"
+    with pytest.raises(ValueError, match="allowed"):
+        conv2d(x[0], w, jnp.zeros(4), 2, "dw_by_fft")
+    with pytest.raises(ValueError, match="encoder_weight_grad.*allowed"):
+        make_unet(encoder_weight_grad="nope")
+
+
 def test_unet_layer_impls_agree_and_are_validated():
     """The U-Net with its decoder choices is the same function, value and gradient, as
     with the implementations of before 2026-12-22; unknown choices are errors naming the options."""

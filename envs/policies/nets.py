@@ -37,9 +37,20 @@ class Network:
         return self.layout.size
 
 
-def conv2d(x: Array, w: Array, b: Array, stride: int = 1) -> Array:
-    """x: (H, W, Cin), w: (k, k, Cin, Cout), b: (Cout,) -> VALID convolution (H', W', Cout)."""
-    return _conv_valid(x, w, stride) + b
+def conv2d(x: Array, w: Array, b: Array, stride: int = 1, weight_grad: str = "patches_t_g") -> Array:
+    """x: (H, W, Cin), w: (k, k, Cin, Cout), b: (Cout,) -> VALID convolution (H', W', Cout).
+    weight_grad: how the reverse pass forms dw, one of WEIGHT_GRADS (the same sum to round-off)."""
+    if weight_grad not in WEIGHT_GRADS:
+        raise ValueError(f"conv2d weight_grad={weight_grad!r}: allowed {WEIGHT_GRADS}")
+    return _conv_valid(x, w, stride, weight_grad) + b
+
+
+# A conv's weight gradient from its (n, k*k*Cin) patches and (n, Cout) cotangent g:
+# "patches_t_g": patches^T @ g, which XLA:CPU runs as one dot over both arrays' first axis;
+# "g_t_patches": (g^T @ patches)^T, the product kept as it is written by an optimization barrier
+# (XLA would fold the transpose back into the first form). The U-Net's encoders run the second:
+# it is the faster there (docs/vision.md, benchmarks/bench_weight_grad.py).
+WEIGHT_GRADS = ("patches_t_g", "g_t_patches")
 
 
 def _conv_by_xla(x: Array, w: Array, stride: int) -> Array:
@@ -68,8 +79,8 @@ def _patches(x: Array, k: int, stride: int, ho: int, wo: int) -> Array:
     return x.reshape(h * wd, c)[pixel].reshape(ho, wo, k * k * c)
 
 
-@functools.partial(jax.custom_vjp, nondiff_argnums=(2,))
-def _conv_valid(x: Array, w: Array, stride: int) -> Array:
+@functools.partial(jax.custom_vjp, nondiff_argnums=(2, 3))
+def _conv_valid(x: Array, w: Array, stride: int, weight_grad: str) -> Array:
     """XLA's convolution forward; its reverse pass through the patch matrix product instead.
 
     Why: XLA:CPU's transposed convolutions (the gradients of a conv) are slow inside a scan. For
@@ -78,19 +89,22 @@ def _conv_valid(x: Array, w: Array, stride: int) -> Array:
     return _conv_by_xla(x, w, stride)
 
 
-def _conv_valid_fwd(x, w, stride):
+def _conv_valid_fwd(x, w, stride, weight_grad):
     return _conv_by_xla(x, w, stride), (x, w)
 
 
-def _conv_valid_bwd(stride, residuals, cotangent):
+def _conv_valid_bwd(stride, weight_grad, residuals, cotangent):
     """dx: the patch cotangents g @ w^T added into place phase by phase; dw from the gathered patches."""
     x, w = residuals
     k, cin, cout = w.shape[0], w.shape[2], w.shape[3]
     ho, wo = cotangent.shape[0], cotangent.shape[1]
-    dx = _patch_cotangents_to_image(cotangent.reshape(ho * wo, cout) @ w.reshape(k * k * cin, cout).T,
-                                    x.shape, k, stride, ho, wo)
+    g = cotangent.reshape(ho * wo, cout)
+    dx = _patch_cotangents_to_image(g @ w.reshape(k * k * cin, cout).T, x.shape, k, stride, ho, wo)
     cols = _patches(x, k, stride, ho, wo)
-    dw = jax.vjp(lambda b: cols @ b.reshape(k * k * cin, -1), w)[1](cotangent)[0]
+    if weight_grad == "g_t_patches":
+        dw = jax.lax.optimization_barrier(g.T @ cols.reshape(ho * wo, -1)).T.reshape(w.shape)
+    else:
+        dw = jax.vjp(lambda b: cols @ b.reshape(k * k * cin, -1), w)[1](cotangent)[0]
     return dx, dw
 
 
@@ -291,21 +305,28 @@ def make_cnn_policy(image_shape: tuple[int, int, int], convs: Sequence[tuple[int
 # one matmul for the 3 x 3 -> 11 x 11 and 29 x 29 -> 63 x 63 layers, XLA's for the 12 x 12 one.
 UNET_LAYER_IMPLS = {"dec0": "matmul", "dec1": "xla", "dec2": "matmul"}
 UNET_LAYER_IMPLS_BEFORE_2026_12_22 = {"dec0": "xla", "dec1": "xla", "dec2": "xla"}
+# The U-Net encoders' weight gradients (conv2d's `weight_grad`; "patches_t_g" before 2026-12-24).
+UNET_ENCODER_WEIGHT_GRAD = "g_t_patches"
 
 
 def make_unet(image_shape: tuple[int, int, int] = (64, 64, 1), channels: int = 32, kernel: int = 7,
               stride: int = 2, output_paddings: tuple[int, int, int] = (1, 0, 1),
               head_widths: Sequence[int] = (32, 32), head_out: int = 6,
-              layer_impls: dict[str, str] | None = None) -> Network:
+              layer_impls: dict[str, str] | None = None,
+              encoder_weight_grad: str = UNET_ENCODER_WEIGHT_GRAD) -> Network:
     """U-Net affordance predictor (spec 3.7): 3 strided convs, 3 transposed convs with skip
     concatenations, a sigmoid mask, and an MLP head on the bottleneck (e.g. two 3-D finger
     positions). apply(flat, image (H, W, C)) -> (mask (H, W), head (head_out,)). 266,247 params.
-    layer_impls: how each decoder runs (UNET_LAYER_IMPLS by default); the same function to round-off."""
+    layer_impls: how each decoder runs (UNET_LAYER_IMPLS by default); encoder_weight_grad: how the
+    encoders' reverse passes form dw (WEIGHT_GRADS); each choice the same function to round-off."""
     impl = dict(UNET_LAYER_IMPLS if layer_impls is None else layer_impls)
     if set(impl) != set(UNET_LAYER_IMPLS):
         raise ValueError(f"make_unet layer_impls keys {sorted(impl)}: need {sorted(UNET_LAYER_IMPLS)}")
     for layer, forward in impl.items():
         _check_transpose_forward(f"make_unet layer_impls[{layer!r}]", forward)
+    if encoder_weight_grad not in WEIGHT_GRADS:
+        raise ValueError(f"make_unet encoder_weight_grad={encoder_weight_grad!r}: allowed {WEIGHT_GRADS}")
+    enc_dw = encoder_weight_grad
     h, w, c = image_shape
     entries, fan, sizes = [], {}, [(h, w)]
     enc_in = [c, channels, channels]
@@ -331,9 +352,9 @@ def make_unet(image_shape: tuple[int, int, int] = (64, 64, 1), channels: int = 3
 
     def apply(flat, image):
         p = layout.unflatten(flat)
-        e0 = jax.nn.relu(conv2d(image, p["enc0/w"], p["enc0/b"], stride))
-        e1 = jax.nn.relu(conv2d(e0, p["enc1/w"], p["enc1/b"], stride))
-        e2 = jax.nn.relu(conv2d(e1, p["enc2/w"], p["enc2/b"], stride))
+        e0 = jax.nn.relu(conv2d(image, p["enc0/w"], p["enc0/b"], stride, enc_dw))
+        e1 = jax.nn.relu(conv2d(e0, p["enc1/w"], p["enc1/b"], stride, enc_dw))
+        e2 = jax.nn.relu(conv2d(e1, p["enc2/w"], p["enc2/b"], stride, enc_dw))
         d0 = jax.nn.relu(conv_transpose2d(e2, p["dec0/w"], p["dec0/b"], stride, output_paddings[0],
                                           impl["dec0"]))
         d1 = jax.nn.relu(conv_transpose2d(jnp.concatenate([d0, e1], -1), p["dec1/w"], p["dec1/b"],
@@ -347,4 +368,5 @@ def make_unet(image_shape: tuple[int, int, int] = (64, 64, 1), channels: int = 3
     return Network(layout, _init_from(layout, fan), apply,
                    {"kind": "unet", "image_shape": list(image_shape), "channels": channels,
                     "kernel": kernel, "stride": stride, "output_paddings": list(output_paddings),
-                    "head_sizes": head_sizes, "layer_impls": impl})
+                    "head_sizes": head_sizes, "layer_impls": impl,
+                    "encoder_weight_grad": encoder_weight_grad})
