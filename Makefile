@@ -102,6 +102,7 @@ bench: setup
 	$(PY) benchmarks/bench_unet_impls.py
 	$(PY) benchmarks/bench_unflatten.py
 	$(PY) benchmarks/bench_patches.py
+	$(PY) benchmarks/bench_weight_grad.py
 	$(PY) benchmarks/bench_drone_parts.py
 	$(PY) benchmarks/bench_cost_grid.py
 	$(PY) benchmarks/bench_grasp_grid.py

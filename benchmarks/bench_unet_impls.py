@@ -40,18 +40,29 @@ def batched_cases(task, theta0) -> dict:
 
 
 def measure(task_name: str, repeats: int) -> dict:
+    from envs.policies.nets import UNET_LAYER_IMPLS, UNET_LAYER_IMPLS_BEFORE_2026_12_22
+
+    variants = {"before": UNET_LAYER_IMPLS_BEFORE_2026_12_22, "now": UNET_LAYER_IMPLS}
+    return dict(compare_before_and_now(task_name, repeats, {"unet_layer_impls": variants["before"]},
+                                       {"unet_layer_impls": variants["now"]}), layer_impls=variants)
+
+
+def compare_before_and_now(task_name: str, repeats: int, before: dict, now: dict,
+                           now_first: bool = False) -> dict:
+    """The grasp task built with make_grasp_task(task_name, **before) and (**now), compiled in that
+    order (now_first: the other), timed side by side: one rollout forward and value_and_grad, and
+    batched_cases; ratios now / before and the largest relative differences of J and gradients."""
     import jax
     import jax.numpy as jnp
 
     from bench_grasp_floor import interleaved_medians
     from envs.grasp.task import make_grasp_task
-    from envs.policies.nets import UNET_LAYER_IMPLS, UNET_LAYER_IMPLS_BEFORE_2026_12_22
 
-    variants = {"before": UNET_LAYER_IMPLS_BEFORE_2026_12_22, "now": UNET_LAYER_IMPLS}
     k_theta, k_phi = jax.random.split(jax.random.PRNGKey(0))  # bench_vision's theta and phi
     fns, values = {}, {}
-    for label, impls in variants.items():
-        task = make_grasp_task(task_name, unet_layer_impls=impls)
+    order = [("now", now), ("before", before)] if now_first else [("before", before), ("now", now)]
+    for label, kwargs in order:
+        task = make_grasp_task(task_name, **kwargs)
         theta, phi = task.init_theta(k_theta, 1)[0], task.sample_phi(k_phi, 1)[0]
         forward = jax.jit(task.cost)
         with_ad = jax.jit(jax.value_and_grad(task.cost, argnums=(0, 1)))
@@ -71,8 +82,7 @@ def measure(task_name: str, repeats: int) -> dict:
                 for case in ("forward", "value_and_grad", *BATCHED_CASES)},
             "J": {"before": float(j0), "now": float(j1)},
             "largest_relative_difference": {"J": rel(j0, j1), "dJ_dtheta": rel(gt0, gt1),
-                                            "dJ_dphi": rel(gp0, gp1)},
-            "layer_impls": variants}
+                                            "dJ_dphi": rel(gp0, gp1)}}
 
 
 def describe(r: dict) -> str:
