@@ -15,7 +15,8 @@
 # With these (the research) settings the repair wrecks the U-Net: 20 % -> 100 % failures. No
 # setting tried repairs the mug; ARGS="chains=15 repair.potential_scale=2662470
 # repair.step_size=2e-6" at least keeps it inside its interval (21 % -> 19-20 %, two seeds, with
-# the theta0 of 2026-12-22; 20.3 % -> 22.4 %, verdict unclear, with today's; docs/vision.md).
+# the theta0 of 2026-12-22; 20.3 % -> 22.4 % with that of 2026-12-23 and 19.2 % -> 21.4 % with
+# the current one, both verdict unclear; docs/vision.md).
 # Also tried, none repairs: repair.prior_weight 1e4-1e6, chains=30, predict.potential_scale
 # 1e3-1e4 (docs/vision.md, "Three more knobs on the mug").
 # Nor does the noise-free repair (quench_rounds=5, or method gd_a): 50 gradient steps on the
