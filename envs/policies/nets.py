@@ -115,7 +115,7 @@ def _patch_cotangents_to_image(patch_ct: Array, x_shape: tuple, k: int, stride: 
     Why: JAX's own transpose pads each of the k*k slices to the full image and adds them up; added
     into place one output phase at a time (1/stride^2 of the pixels each), the floats are the same,
     summed in the same order (the last tap first, as reverse mode adds them), and for the grasp
-    U-Net's encoders the rollout's value_and_grad ran 0.97-0.98x (docs/vision.md)."""
+    U-Net's encoders the rollout's value_and_grad ran 0.97-0.99x (docs/vision.md)."""
     h, wd, c = x_shape
     placed = _place_taps(patch_ct.reshape(ho, wo, k, k, c), stride, last_tap_first=True)
     return jnp.pad(placed, ((0, h - placed.shape[0]), (0, wd - placed.shape[1]), (0, 0)))
