@@ -15,6 +15,17 @@ import threading
 from pipeline.config import EXECUTOR_NAMES, METHOD_NAMES, ConfigError, check_seed, load_config
 
 
+def positive_count_argument(text: str) -> int:
+    """argparse type of a count that must be >= 1."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be a positive integer, got {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be a positive integer, got {value}")
+    return value
+
+
 def seed_argument(text: str) -> int:
     """argparse type of --seed for pretrain and render: the experiments' rule (check_seed)."""
     try:
@@ -93,7 +104,12 @@ def build_parser() -> argparse.ArgumentParser:
     pretrain.add_argument("--no-tracking", action="store_true", help="do not log to MLflow")
     pretrain.add_argument("--check", action="store_true",
                           help="train into a temporary file (or --out) and compare its theta with "
-                               "the shipped envs/weights/<task>.npz; exit 1 unless equal bit for bit")
+                               "the shipped envs/weights/<task>.npz: bit for bit, else both "
+                               "policies' failures on the same test scenes; exit 1 when they fail "
+                               "at different rates (McNemar p < 0.05)")
+    pretrain.add_argument("--check-samples", type=positive_count_argument, default=1000,
+                          help="test scenes of --check's comparison (default 1000: the "
+                               "experiments' seed-0 test set)")
     render = sub.add_parser("render", help="a PNG of what a vision task's policy sees (theta0, "
                                             "one prior sample of phi)")
     render.add_argument("task", help="a vision task, e.g. highway")
@@ -128,17 +144,34 @@ def _pretrain(args) -> int:
         return 2
     info = run_pretrain(args.task, seed=args.seed, quick=args.quick,
                         out=Path(args.out) if args.out else None,
-                        tracking=not args.no_tracking, check=check)
+                        tracking=not args.no_tracking, check=check,
+                        check_samples=args.check_samples)
     shown = {k: v for k, v in info.items() if not isinstance(v, (list, dict))}
     print("\n".join(f"{k}: {v}" for k, v in sorted(shown.items())))
     if check is None:
         return 0
     result = info["check"]
-    print("check: " + ", ".join(f"{k} {v}" for k, v in result.items()))
-    print(f"check: {'reproduced' if result['reproduced'] else 'NOT reproduced'}: the trained theta "
-          f"{'equals' if result['reproduced'] else 'differs from'} {check} "
-          f"({result.get('differing_entries', '?')} of {result.get('entries', '?')} entries differ)")
-    return 0 if result["reproduced"] else 1
+    print("check: " + ", ".join(f"{k} {v}" for k, v in result.items() if not isinstance(v, dict)))
+    entries = f"{result.get('differing_entries', '?')} of {result.get('entries', '?')} entries differ"
+    if result["verdict"] == "bitwise":
+        print(f"check: reproduced: the trained theta equals {check} ({entries})")
+        return 0
+    print(f"check: not bit for bit: the trained theta differs from {check} ({entries})")
+    scenes = result.get("test_set")
+    if scenes is None:
+        print("check: NOT reproduced")
+        return 1
+    print(f"check: on the same {scenes['test_samples']} test scenes, on this machine, the retrain "
+          f"fails {100 * scenes['trained_failure_rate']:.1f} % and the shipped file "
+          f"{100 * scenes['reference_failure_rate_here']:.1f} % (only the retrain fails on "
+          f"{scenes['only_trained_fails']}, only the shipped file on "
+          f"{scenes['only_reference_fails']}; McNemar exact p = {scenes['mcnemar_p']:.3g})")
+    if result["verdict"] == "within sampling error":
+        print("check: reproduced within sampling error (not bit for bit: XLA on another CPU or "
+              "version rounds differently, and training amplifies it)")
+        return 0
+    print("check: NOT reproduced: the two policies fail at different rates (p < 0.05)")
+    return 1
 
 
 def _render(args) -> int:
