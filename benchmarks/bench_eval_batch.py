@@ -29,6 +29,8 @@ import sys
 import time
 from pathlib import Path
 
+from host_info import host_cpu
+
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 OUT = ROOT / "benchmarks" / "results" / "eval_batch.json"
@@ -119,7 +121,8 @@ def save_rows(rows: list[dict], out: Path) -> None:
 
     out.parent.mkdir(parents=True, exist_ok=True)
     write_json(out, {"when": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
-                     "machine": platform.processor() or platform.machine(), "rows": rows})
+                     "machine": platform.processor() or platform.machine(), "cpu": host_cpu(),
+                     "rows": rows})
 
 
 def main() -> None:

@@ -23,6 +23,8 @@ import threading
 import time
 from pathlib import Path
 
+from host_info import host_cpu
+
 import psutil
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -117,7 +119,7 @@ def main() -> None:
         for key in ("wall_s_warm", "round_loop_s_warm", "wall_s_cold"):
             table[layout][f"{key}_ratio_to_{layouts[0]}"] = table[layout][key] / base[key]
     out = ROOT / "benchmarks" / "results" / f"executors_{args.task}.json"
-    out.write_text(json.dumps({"task": args.task, "overrides": args.overrides,
+    out.write_text(json.dumps({"task": args.task, "overrides": args.overrides, "cpu": host_cpu(),
                                "cpus": len(os.sched_getaffinity(0)), "medians": table,
                                "runs": rows}, indent=2))
     print(json.dumps(table, indent=2))

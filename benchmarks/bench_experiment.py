@@ -17,6 +17,8 @@ import tempfile
 import time
 from pathlib import Path
 
+from host_info import host_cpu
+
 ROOT = Path(__file__).resolve().parent.parent
 
 
@@ -60,7 +62,8 @@ def main() -> None:
                   f"{row['repaired']['failure_rate']:.3f}, mean cost {row['initial']['mean_cost']:.3f} -> "
                   f"{row['repaired']['mean_cost']:.3f}", flush=True)
     out = ROOT / "benchmarks" / "results" / f"experiment_{args.task}.json"
-    out.write_text(json.dumps({"task": args.task, "overrides": args.extra, "runs": rows}, indent=2))
+    out.write_text(json.dumps({"task": args.task, "overrides": args.extra, "cpu": host_cpu(),
+                               "runs": rows}, indent=2))
     print(f"wrote {out}")
 
 

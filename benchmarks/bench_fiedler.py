@@ -19,6 +19,8 @@ import sys
 import time
 from pathlib import Path
 
+from host_info import host_cpu
+
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
@@ -95,7 +97,8 @@ def main() -> None:
     OUT.parent.mkdir(parents=True, exist_ok=True)
     OUT.write_text(json.dumps({
         "measured_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
-        "jax": jax.__version__, "machine": platform.machine(), "cpus": jax.local_device_count(),
+        "jax": jax.__version__, "machine": platform.machine(), "cpu": host_cpu(),
+        "cpus": jax.local_device_count(),
         "repeats": REPEATS, "note": "grad: jax.grad of the sum (lambda2 rows); value_and_grad "
         "wrt (theta, phi) of the batch cost sum (formation rows)", "rows": rows}, indent=2) + "\n")
     print(f"wrote {OUT.relative_to(ROOT)}")

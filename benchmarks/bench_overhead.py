@@ -17,6 +17,8 @@ import statistics
 import time
 from pathlib import Path
 
+from host_info import host_cpu
+
 import numpy as np
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -76,7 +78,8 @@ def main() -> None:
     fit = {"overhead_ms_intercept": float(intercept), "overhead_ms_per_actor": float(slope)}
     print(json.dumps(fit))
     out = ROOT / "benchmarks" / "results" / f"overhead_{args.task}.json"
-    out.write_text(json.dumps({"task": args.task, "population": "predict", "calls": args.calls,
+    out.write_text(json.dumps({"task": args.task, "cpu": host_cpu(), "population": "predict",
+                               "calls": args.calls,
                                "rows": rows, "fit": fit}, indent=2))
     print(f"wrote {out}")
 

@@ -17,6 +17,8 @@ import time
 import warnings
 from pathlib import Path
 
+from host_info import host_cpu
+
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
@@ -102,7 +104,7 @@ def main() -> None:
     t_start = time.perf_counter()
     results = {
         "machine": {"platform": platform.platform(), "python": platform.python_version(),
-                    "cpus": os.cpu_count(), "jax": jax.__version__,
+                    "cpus": os.cpu_count(), "cpu": host_cpu(), "jax": jax.__version__,
                     "device": str(jax.devices()[0]), "load_avg_1min": os.getloadavg()[0]},
         "repeats": REPEATS, "statistic": "median",
         "notes": "pandapower 3.5.6 without numba (not installed), net from_ppc of the PYPOWER "

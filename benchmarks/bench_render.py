@@ -17,6 +17,8 @@ import sys
 import time
 from pathlib import Path
 
+from host_info import host_cpu
+
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
@@ -140,7 +142,7 @@ def main(quick: bool = False, only: list[str] | None = None) -> dict:
                scene="ground + 2 walls + 3 cars (2 rounded boxes + 4 cylinders each)",
                gradient="reverse mode w.r.t. the 2 other cars' (x, y) offsets; implicit "
                         "differentiation at hit points, shadow march differentiated step by step",
-               repeats=REPEATS, statistic="median", load_average_at_start=load_at_start,
+               repeats=REPEATS, statistic="median", load_average_at_start=load_at_start, cpu=host_cpu(),
                results=results, reference=REFERENCE,
                machine=dict(platform=platform.platform(), cpus=os.cpu_count(),
                             jax=jax.__version__, device=str(jax.devices()[0])))

@@ -221,8 +221,11 @@ def write_results(path: Path, out: dict) -> None:
     """Write `out` plus this machine's description as JSON to `path` (temporary file, rename)."""
     import jax
 
+    from host_info import host_cpu
+
     out = {**out, "machine": {"platform": platform.platform(), "cpus": os.cpu_count(),
-                              "jax": jax.__version__, "device": str(jax.devices()[0])}}
+                              "cpu": host_cpu(), "jax": jax.__version__,
+                              "device": str(jax.devices()[0])}}
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_suffix(".tmp")
     tmp.write_text(json.dumps(out, indent=2))
