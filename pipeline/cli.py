@@ -158,8 +158,8 @@ def _pretrain(args) -> int:
         return 0
     print(f"check: not bit for bit: the trained theta differs from {check} ({entries})")
     scenes = result.get("test_set")
-    if scenes is None:
-        print("check: NOT reproduced")
+    if scenes is None:  # not comparable entry by entry (another layout): nothing to score
+        print(f"check: NOT reproduced: {result.get('reason', 'the files cannot be compared')}")
         return 1
     print(f"check: on the same {scenes['test_samples']} test scenes, on this machine, the retrain "
           f"fails {100 * scenes['trained_failure_rate']:.1f} % and the shipped file "
