@@ -141,6 +141,9 @@ def test_pretrain_quick():
     for k in ("method", "frames", "gd_steps", "final_loss", "test_n", "test_failure_rate", "test_mean_cost"):
         assert k in info
     assert 0.0 <= info["test_failure_rate"] <= 1.0 and np.isfinite(info["final_loss"])
+    cal = info["calibration"]  # the bias shift was searched on its own draws, and is the one used
+    assert 1 <= len(cal["trace"]) <= 2 and cal["trace"][0][0] == 0.0 and cal["draws"] == 2
+    assert [info["accel_bias_shift"], cal["failure_rate"]] in cal["trace"]
     with pytest.raises(ValueError, match="intersection"):
         pretrain("highway", jax.random.key(0), quick=True)
 

@@ -16,6 +16,7 @@ import optax
 
 from envs.intersection import task as itask
 from envs.policies.behaviour_cloning import fit_actions
+from envs.policies.calibration import bisect_to_target_rate
 from envs.render import RenderConfig
 from envs.render.objects import CAR_LENGTH, CAR_WIDTH
 from envs.vehicles import bicycle_step
@@ -28,9 +29,17 @@ SAFETY_MARGIN = 1.0                  # m, rectangle gap the expert keeps
 MAX_PLAN_SPEED = 9.0                 # m/s, the expert's speed cap
 LANE_Y = -3.75
 ACTION_SCALE = np.asarray([2.0, 0.1], np.float32)   # |a| and |delta| limits: loss normalisation
-# The BC + DAgger policy failed 0 / 200 test samples (no room for repair): theta0 is that policy
-# with its acceleration output bias raised by 0.6 m/s^2, a more aggressive driver (5 % on 200).
-ACCEL_BIAS_SHIFT = 0.6
+# The BC + DAgger policy fails (almost) no prior draw, which leaves nothing to repair: theta0 is
+# that policy with its acceleration output bias shifted (a more aggressive driver) by the amount
+# that fails TARGET_FAILURE_RATE of CALIBRATION_DRAWS prior draws, searched per run by bisection
+# over ACCEL_BIAS_SHIFT_RANGE (low, start, high; m/s^2). A fixed +0.6, picked on one host's BC
+# policy, failed 0.5 % there and 60.5 % on another host's: the failure rate is steep in the shift.
+TARGET_FAILURE_RATE = 0.10
+CALIBRATION_TOLERANCE = 0.03
+CALIBRATION_DRAWS = 100
+CALIBRATION_EVALUATIONS = 8
+ACCEL_BIAS_SHIFT_RANGE = (-1.0, 0.0, 2.0)
+EVALUATION_CHUNK = 50   # episodes per compiled call (calibration and test share the one shape)
 
 
 def plans() -> np.ndarray:
@@ -141,9 +150,11 @@ def pretrain(task_name: str, key, quick: bool = False) -> tuple[np.ndarray, dict
         c, cfg = itask.Crossing(horizon=6), RenderConfig(width=32, height=32, march_steps=4,
                                                          shadow_steps=0, max_dist=30.0)
         episodes, dagger, epochs, n_test, batch = (2,), 0, 1, 2, 4
+        n_cal, cal_evals = 2, 2
     else:
         c, cfg = itask.Crossing(), itask.FAST_RENDER
         episodes, dagger, epochs, n_test, batch = (48, 32, 32), 2, 6, 200, 64
+        n_cal, cal_evals = CALIBRATION_DRAWS, CALIBRATION_EVALUATIONS
     net = itask.make_cnn_policy(*itask.POLICY_SPEC)
     key, k_init = jax.random.split(key)
     theta = net.init(k_init)
@@ -167,20 +178,44 @@ def pretrain(task_name: str, key, quick: bool = False) -> tuple[np.ndarray, dict
                             "driver_failure_rate": float(np.mean(np.asarray(costs) > itask.FAILURE_LEVEL)),
                             "frames": int(mask.sum()), "train_frames": int(data[0].shape[0]),
                             "gd_steps": steps, "final_loss": loss, "wall_s": time.time() - t_start})
-    theta = theta.at[dict(zip(net.layout.names, net.layout.offsets))["dense2/b"]].add(ACCEL_BIAS_SHIFT)
-    # test: the policy alone (mix 1, no noise): the same closed loop and J as task.cost
+    bias = dict(zip(net.layout.names, net.layout.offsets))["dense2/b"]  # first entry: a's bias
+    zero = jnp.zeros(2)
+
+    def policy_costs(th, phis_np: np.ndarray, k) -> np.ndarray:
+        """(N,) J of the policy alone (mix 1, no noise): the same closed loop and J as task.cost."""
+        chunks = np.array_split(phis_np, max(1, len(phis_np) // EVALUATION_CHUNK))
+        return np.concatenate([np.asarray(run(th, p, k, zero, jnp.float32(1.0))[4]) for p in chunks])
+
+    def shifted(shift: float) -> Array:
+        return theta.at[bias].add(jnp.float32(shift))
+
+    # calibration draws (their own key; not the test draws below) choose the bias shift
+    key, k_cal = jax.random.split(key)
+    cal_phis = np.asarray(nominal + std * jax.random.normal(k_cal, (n_cal, nominal.shape[0])))
+    low, start, high = ACCEL_BIAS_SHIFT_RANGE
+    cal = bisect_to_target_rate(
+        lambda shift: float(np.mean(policy_costs(shifted(shift), cal_phis, k_cal) > itask.FAILURE_LEVEL)),
+        TARGET_FAILURE_RATE, start=start, low=low, high=high, tolerance=CALIBRATION_TOLERANCE,
+        max_evaluations=cal_evals)
+    theta = shifted(cal.value)
     key, k_test = jax.random.split(key)
     phis = nominal + std * jax.random.normal(k_test, (n_test, nominal.shape[0]))
-    zero = jnp.zeros(2)
-    costs = np.concatenate([np.asarray(run(theta, p, k_test, zero, jnp.float32(1.0))[4])
-                            for p in np.array_split(np.asarray(phis), max(1, n_test // 50))])
+    costs = policy_costs(theta, np.asarray(phis), k_test)
     failure_level = itask.FAILURE_LEVEL
     info = {
         "method": "behaviour cloning + DAgger from a privileged sampling-MPC expert (exact future "
                   "of the crossing cars; 125 three-phase acceleration plans over 4 s; lane P-law), "
                   f"domain randomised over the phi prior N(nominal, {c.noise_scale} I); then the "
-                  f"acceleration output bias raised by {ACCEL_BIAS_SHIFT} (BC alone: 0 failures)",
-        "accel_bias_shift": ACCEL_BIAS_SHIFT,
+                  f"acceleration output bias shifted by {cal.value:+.4f} m/s^2, the value that "
+                  f"bisection found to fail {cal.failure_rate:.1%} of {n_cal} calibration draws "
+                  f"(target {TARGET_FAILURE_RATE:.0%} +- {CALIBRATION_TOLERANCE:.0%})",
+        "accel_bias_shift": cal.value,
+        "calibration": {"target_failure_rate": TARGET_FAILURE_RATE,
+                        "tolerance": CALIBRATION_TOLERANCE, "draws": int(n_cal),
+                        "failure_rate": cal.failure_rate,
+                        "within_tolerance": cal.within_tolerance,
+                        "shift_range": list(ACCEL_BIAS_SHIFT_RANGE),
+                        "trace": [[v, r] for v, r in cal.trace]},
         "optimizer": "adam lr 1e-3, batch %d, normalised MSE (a / 2, delta / 0.1)" % batch,
         "expert_action_noise_std": [0.3, 0.01], "rounds": info_rounds,
         "episodes": int(sum(r["episodes"] for r in info_rounds)),
