@@ -142,7 +142,8 @@ def _train(net, theta, data, key, epochs: int, batch: int, lr: float):
 
 def pretrain(task_name: str, key, quick: bool = False) -> tuple[np.ndarray, dict]:
     """(theta0 (53123,), info): BC on expert episodes, then DAgger rounds on the policy's own
-    episodes (expert labels), domain-randomised over the phi prior; then the test failure rate."""
+    episodes (expert labels), domain-randomised over the phi prior; then the acceleration bias
+    shift bisected on calibration draws (TARGET_FAILURE_RATE); then the test failure rate."""
     if task_name != itask.TASK_NAME:
         raise ValueError(f"intersection pretrain builds only {itask.TASK_NAME!r}, not {task_name!r}")
     t_start = time.time()
@@ -186,8 +187,11 @@ def pretrain(task_name: str, key, quick: bool = False) -> tuple[np.ndarray, dict
         chunks = np.array_split(phis_np, max(1, len(phis_np) // EVALUATION_CHUNK))
         return np.concatenate([np.asarray(run(th, p, k, zero, jnp.float32(1.0))[4]) for p in chunks])
 
+    bc_theta = theta
+
     def shifted(shift: float) -> Array:
-        return theta.at[bias].add(jnp.float32(shift))
+        """The BC + DAgger policy with its acceleration output bias raised by `shift` m/s^2."""
+        return bc_theta.at[bias].add(jnp.float32(shift))
 
     # calibration draws (their own key; not the test draws below) choose the bias shift
     key, k_cal = jax.random.split(key)
