@@ -32,6 +32,22 @@ def repair_potential(cost: Array, failure_level: float, scale: float) -> Array:
     return -scale * jax.nn.elu(cost - failure_level)
 
 
+def make_gaussian_logprior(center: Array, coordinate_scale: Array) -> Callable[[Array], Array]:
+    """`fn(theta: (d,)) -> ()`: -1/2 sum_i ((theta_i - center_i) / scale_i)^2, a Gaussian around
+    `center` summed (not averaged) over coordinates, so its hold on theta grows with the dimension.
+
+    Multiplied by a prior weight w it is N(center, diag(scale^2) / w) up to a constant.
+    """
+    center = jnp.asarray(center, jnp.float32)
+    coordinate_scale = jnp.asarray(coordinate_scale, jnp.float32)
+
+    def gaussian_logprior(theta: Array) -> Array:
+        z = (theta - center) / coordinate_scale
+        return -0.5 * jnp.sum(z * z, axis=-1)
+
+    return gaussian_logprior
+
+
 def pairwise_costs(problem: Any, thetas: Array, phis: Array) -> Array:
     """J on the full grid: `thetas: (a, dt)`, `phis: (b, dp)` -> `(a, b)`, entry [i, j] = J(theta_i, phi_j).
 

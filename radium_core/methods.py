@@ -1,6 +1,6 @@
 """The paper's methods (R_1, R_0, GD_a, GD_r, L2C, plus ULA) as presets of one RADIUM loop.
 
-Every method runs the same rounds x steps x chains (same sample budget, reference §1.10); they
+Every method runs the same rounds x steps x chains (the same sample budget, as the paper compares them); they
 differ only in the kernel and its flags. Task-level choices can be set with `method._replace(...)`.
 """
 
@@ -15,7 +15,7 @@ class Method(NamedTuple):
     kernel: "langevin" (radium_core.samplers) or "reinforce" (radium_core.reinforce).
     use_noise False means noise-free gradient ascent (GD) in every round.
     quench: whether the run's quench_rounds apply (repair chains; prediction chains too
-    unless quench_dps_only). quench_dps_only defaults to True as in the reference engine.
+    unless quench_dps_only). quench_dps_only defaults to True as in the research code.
     """
 
     name: str

@@ -1,14 +1,15 @@
 """REINFORCE (score-function) ascent with a moving baseline: the L2C baseline's kernel.
 
-L2C ("learning to collide") searches with black-box policy-gradient steps; the reference code
-uses this one kernel for both populations (reference §1.6), so quenching has no effect on it.
+L2C ("learning to collide") searches with black-box policy-gradient steps; the research code
+uses this one kernel for both populations, so quenching has no effect on it.
 
     state = init(position, logdensity_fn)                      # position: (chains, dim)
     kernel = build_kernel(perturbation_stddev=0.1, baseline_update_rate=0.5)
-    state, info = kernel(keys, state, logdensity_fn, step_size, stochastic)   # stochastic ignored
+    state, info = kernel(keys, state, logdensity_fn, step_size, stochastic, scale)   # stochastic ignored
 
-Per chain and step: eps ~ N(0, sigma^2 I), l = logp(x + eps), A = l - b, x <- x + step * A * eps,
-b <- (1 - beta) b + beta l, logdensity = logp(new x) (a second evaluation). No division by sigma^2.
+Per chain and step: eps ~ N(0, sigma^2 diag(s^2)), l = logp(x + eps), A = l - b,
+x <- x + step * A * eps, b <- (1 - beta) b + beta l, logdensity = logp(new x) (a second
+evaluation). No division by sigma^2. `scale` s (`(dim,)`, None: ones) is the preconditioner.
 """
 
 from __future__ import annotations
@@ -58,15 +59,18 @@ def build_kernel(perturbation_stddev: float = 0.1, baseline_update_rate: float =
     """
 
     def kernel(keys: Array, state: ReinforceState, logdensity_fn: PopulationLogdensity,
-               step_size, stochastic=True) -> tuple[ReinforceState, StepInfo]:
+               step_size, stochastic=True, scale: Array | None = None) -> tuple[ReinforceState, StepInfo]:
         del stochastic  # L2C has no noise switch: quench rounds do not change it
         position = state.position
         eps = perturbations(keys, position.shape[-1], perturbation_stddev)
+        if scale is not None:
+            eps = jnp.asarray(scale, position.dtype) * eps
+        step_size = jnp.broadcast_to(jnp.asarray(step_size, position.dtype), position.shape[:1])
         reward = logdensity_fn(position + eps)  # (c,)
         has_baseline = jnp.isfinite(state.baseline)
         baseline = jnp.where(has_baseline, state.baseline, reward)
         advantage = reward - baseline
-        new_position = position + step_size * advantage[:, None] * eps
+        new_position = position + step_size[:, None] * advantage[:, None] * eps
         new_baseline = (1.0 - baseline_update_rate) * baseline + baseline_update_rate * reward
         new_logdensity = logdensity_fn(new_position)
 
@@ -78,8 +82,12 @@ def build_kernel(perturbation_stddev: float = 0.1, baseline_update_rate: float =
             logdensity=jnp.where(ok, new_logdensity, state.logdensity),
             baseline=jnp.where(jnp.isfinite(reward), new_baseline, state.baseline),
         )
+        # the Metropolis probability of the move as a symmetric proposal: adaptation steers it
+        gain = jnp.where(ok, new_logdensity - state.logdensity, -jnp.inf)
+        gain = jnp.where(jnp.isnan(gain), jnp.inf, gain)  # from -inf (no baseline yet): an uphill move
         info = StepInfo(acceptance_rate=ok.astype(position.dtype), is_accepted=ok, is_nan=is_nan,
-                        grad_norm=jnp.zeros_like(new_logdensity))
+                        grad_norm=jnp.zeros_like(new_logdensity),
+                        metropolis_probability=jnp.exp(jnp.minimum(gain, 0.0)))
         return new_state, info
 
     return kernel

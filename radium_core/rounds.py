@@ -12,8 +12,8 @@ from typing import Any, Callable, NamedTuple
 import jax
 import jax.numpy as jnp
 
+from radium_core import adaptation, reinforce, samplers, schedules
 from radium_core import keys as keys_lib
-from radium_core import reinforce, samplers, schedules
 from radium_core.logdensity import make_failure_logdensity, make_repair_logdensity
 from radium_core.methods import Method
 
@@ -30,6 +30,8 @@ class RoundSettings(NamedTuple):
     prior_weight: float = 1.0  # w in w * log prior (vision tasks: w = 1 / dp_logprior_scale^2)
     perturbation_stddev: float = 0.1  # REINFORCE sigma
     baseline_update_rate: float = 0.5  # REINFORCE beta
+    target_acceptance: float = 0.57  # what step-size adaptation steers toward (while it runs)
+    scale: Any = None  # (dim,) diagonal preconditioner s (None: ones), see samplers
 
 
 class PopulationInfo(NamedTuple):
@@ -39,6 +41,7 @@ class PopulationInfo(NamedTuple):
     nan_count: Array  # (c,) int32: steps whose proposal was non-finite
     grad_norm: Array  # (c,) stored gradient norm after the last step (0 for REINFORCE / RMH)
     logdensity: Array  # (c,) final log-density under this round's target
+    metropolis_probability: Array  # (c,) mean over the K steps of min(1, MH ratio), see StepInfo
 
 
 class RadiumTrace(NamedTuple):
@@ -58,7 +61,8 @@ class RadiumTrace(NamedTuple):
 
 class SamplerNumbers(NamedTuple):
     """The numeric fields of RoundSettings, as a pytree a jitted update can take as an argument:
-    then one compile serves every step size, clip, scale and prior weight (scalars or () arrays)."""
+    then one compile serves every step size, clip, scale and prior weight (scalars or () arrays;
+    `scale` a (dim,) array)."""
 
     step_size: Any
     grad_clip: Any
@@ -66,19 +70,45 @@ class SamplerNumbers(NamedTuple):
     prior_weight: Any
     perturbation_stddev: Any
     baseline_update_rate: Any
+    target_acceptance: Any
+    scale: Any
 
 
-def sampler_numbers(settings: RoundSettings) -> SamplerNumbers:
-    """settings' numeric fields (Python floats; a jitted caller passes them as float32 arrays)."""
-    return SamplerNumbers(*(getattr(settings, name) for name in SamplerNumbers._fields))
+def sampler_numbers(settings: RoundSettings, dim: int | None = None) -> SamplerNumbers:
+    """settings' numeric fields (a jitted caller passes them as float32 arrays); a None scale
+    becomes ones of length `dim` when `dim` is given."""
+    numbers = SamplerNumbers(*(getattr(settings, name) for name in SamplerNumbers._fields))
+    if numbers.scale is None and dim is not None:
+        numbers = numbers._replace(scale=jnp.ones((dim,), jnp.float32))
+    return numbers
+
+
+class ChainTuning(NamedTuple):
+    """Each chain's step size and its warm-up adaptation state; every leaf is `(chains,)`.
+
+    While a population adapts, `step_size` follows the dual-averaging iterate step by step;
+    afterwards the caller fixes it (`fixed_tuning`), so the chain is a plain MH chain again.
+    """
+
+    step_size: Array
+    dual_averaging: adaptation.DualAveragingState
+
+
+def fixed_tuning(step_size: Array) -> ChainTuning:
+    """Tuning that holds `step_size: (chains,)` and restarts adaptation from it if asked to."""
+    step_size = jnp.asarray(step_size, jnp.float32)
+    return ChainTuning(step_size, adaptation.init(step_size))
 
 
 def make_parametric_population_update(problem: Any, method: Method, steps_per_round: int,
                                       population: int) -> Callable:
-    """Build `update(keys, positions, others, tau, stochastic, numbers: SamplerNumbers)`.
+    """Build `update(keys, positions, others, tau, stochastic, numbers, tuning, adapt)`.
 
     The same update as `make_population_update`, with the sampler's numbers an argument rather
     than constants, so a caller that jits it compiles once for all of them (the pipeline does).
+    `tuning: ChainTuning` gives each chain's step size (numbers.step_size is not used); with
+    `adapt` true (may be traced) every step also moves it by dual averaging toward
+    numbers.target_acceptance. Returns `(positions, logdensity, PopulationInfo, ChainTuning)`.
     """
     if population == keys_lib.REPAIR:
         make_logdensity = make_repair_logdensity
@@ -90,7 +120,8 @@ def make_parametric_population_update(problem: Any, method: Method, steps_per_ro
         raise ValueError(f"unknown kernel {method.kernel!r}; allowed: 'langevin', 'reinforce'")
 
     def update(keys: Array, positions: Array, others: Array, tau, stochastic,
-               numbers: SamplerNumbers) -> tuple[Array, Array, PopulationInfo]:
+               numbers: SamplerNumbers, tuning: ChainTuning,
+               adapt=False) -> tuple[Array, Array, PopulationInfo, ChainTuning]:
         if method.kernel == "reinforce":
             kernel = reinforce.build_kernel(numbers.perturbation_stddev, numbers.baseline_update_rate)
             init_state = reinforce.init
@@ -98,7 +129,8 @@ def make_parametric_population_update(problem: Any, method: Method, steps_per_ro
             kernel = samplers.build_kernel(method.use_gradients, method.use_mh, numbers.grad_clip)
 
             def init_state(positions, logdensity_fn):
-                return samplers.init(positions, logdensity_fn, numbers.grad_clip, method.use_gradients)
+                return samplers.init(positions, logdensity_fn, numbers.grad_clip, method.use_gradients,
+                                     numbers.scale)
 
         logdensity_fn = make_logdensity(problem, others, tau, numbers.potential_scale,
                                         numbers.prior_weight)
@@ -106,21 +138,31 @@ def make_parametric_population_update(problem: Any, method: Method, steps_per_ro
         state = init_state(positions, logdensity_fn)
 
         def one_step(carry, keys_now):
-            state, accept_sum, nan_count = carry
-            state, info = kernel(keys_now, state, logdensity_fn, numbers.step_size, stochastic)
-            # the accept rate counts accepted moves (reference: num_accepts / num_steps), not mean alpha
-            carry = (state, accept_sum + info.is_accepted.astype(accept_sum.dtype),
+            state, tuning, accept_sum, probability_sum, nan_count = carry
+            state, info = kernel(keys_now, state, logdensity_fn, tuning.step_size, stochastic,
+                                 numbers.scale)
+            adapted = adaptation.update(tuning.dual_averaging, info.metropolis_probability,
+                                        numbers.target_acceptance)
+            dual_averaging = jax.tree_util.tree_map(lambda new, old: jnp.where(adapt, new, old),
+                                                    adapted, tuning.dual_averaging)
+            step_size = jnp.where(adapt, adaptation.step_size(dual_averaging), tuning.step_size)
+            # the accept rate counts accepted moves (accepted / steps, as the research code), not mean alpha
+            carry = (state, ChainTuning(step_size, dual_averaging),
+                     accept_sum + info.is_accepted.astype(accept_sum.dtype),
+                     probability_sum + info.metropolis_probability.astype(accept_sum.dtype),
                      nan_count + info.is_nan.astype(jnp.int32))
             return carry, info.grad_norm
 
         num_chains = positions.shape[0]
-        carry0 = (state, jnp.zeros(num_chains, positions.dtype), jnp.zeros(num_chains, jnp.int32))
-        (state, accept_sum, nan_count), grad_norms = jax.lax.scan(
+        zeros = jnp.zeros(num_chains, positions.dtype)
+        carry0 = (state, tuning, zeros, zeros, jnp.zeros(num_chains, jnp.int32))
+        (state, tuning, accept_sum, probability_sum, nan_count), grad_norms = jax.lax.scan(
             one_step, carry0, keys_lib.step_keys(keys, steps_per_round))
-        grad_norm = grad_norms[-1] if steps_per_round > 0 else jnp.zeros(num_chains, positions.dtype)
-        info = PopulationInfo(accept_sum / max(steps_per_round, 1), nan_count, grad_norm,
-                              state.logdensity)
-        return state.position, state.logdensity, info
+        grad_norm = grad_norms[-1] if steps_per_round > 0 else zeros
+        steps = max(steps_per_round, 1)
+        info = PopulationInfo(accept_sum / steps, nan_count, grad_norm, state.logdensity,
+                              probability_sum / steps)
+        return state.position, state.logdensity, info, tuning
 
     return update
 
@@ -139,7 +181,9 @@ def make_population_update(problem: Any, method: Method, settings: RoundSettings
     numbers = sampler_numbers(settings)
 
     def update_with_settings(keys: Array, positions: Array, others: Array, tau, stochastic):
-        return update(keys, positions, others, tau, stochastic, numbers)
+        tuning = fixed_tuning(jnp.full(positions.shape[:1], settings.step_size, jnp.float32))
+        positions, logdensity, info, _ = update(keys, positions, others, tau, stochastic, numbers, tuning)
+        return positions, logdensity, info
 
     return update_with_settings
 
@@ -168,7 +212,7 @@ def round_schedule(method: Method, round_index, num_rounds: int, quench_rounds: 
 def _idle_info(logdensity: Array) -> PopulationInfo:
     """Diagnostics of a population that is not updated this round."""
     zeros = jnp.zeros_like(logdensity)
-    return PopulationInfo(zeros, jnp.zeros(logdensity.shape, jnp.int32), zeros, logdensity)
+    return PopulationInfo(zeros, jnp.zeros(logdensity.shape, jnp.int32), zeros, logdensity, zeros)
 
 
 def make_radium(problem: Any, method: Method, settings_repair: RoundSettings, settings_predict: RoundSettings,
@@ -230,7 +274,7 @@ def make_radium(problem: Any, method: Method, settings_repair: RoundSettings, se
 def select_final_policy(thetas: Array, theta_logdensity: Array, repaired=True) -> Array:
     """The returned policy of a run from its last round: `thetas: (n, dt)`, `theta_logdensity: (n,)`.
 
-    argmax of the repair log-density if the method repairs, else chain 0 (reference §1.3).
+    argmax of the repair log-density if the method repairs, else chain 0 (as the research code's scripts).
     """
     index = jnp.where(repaired, jnp.argmax(theta_logdensity), 0)
     return thetas[index]

@@ -1,12 +1,16 @@
 """One Langevin-family kernel over a population of chains: MALA, RMH, ULA, gradient ascent (GD).
 
-RADIUM swaps sub-solvers by flags (paper Sec. Approach; reference §1.5), so one kernel with
+RADIUM swaps sub-solvers by flags (paper Sec. Approach), so one kernel with
 `use_gradients` / `use_mh` / `stochastic` covers R_1, R_0, ULA, GD_a/GD_r and the quench rounds.
 
 Usage (blackjax style: pure functions, the caller jits the whole loop):
-    state = init(position, logdensity_fn, grad_clip)           # position: (chains, dim)
+    state = init(position, logdensity_fn, grad_clip, scale=scale)   # position: (chains, dim)
     kernel = build_kernel(use_gradients=True, use_mh=True, grad_clip=grad_clip)
-    state, info = kernel(keys, state, logdensity_fn, step_size, stochastic)   # keys: (chains, 2)
+    state, info = kernel(keys, state, logdensity_fn, step_size, stochastic, scale)   # keys: (chains, 2)
+
+`step_size` is a scalar or one per chain `(chains,)`. `scale: (dim,)` is a fixed diagonal
+preconditioner: the proposal is N(x + step * s^2 * g, 2 step diag(s^2)), so one step size fits
+coordinates of very different magnitudes; `scale=None` (or ones) is the plain kernel.
 
 `logdensity_fn` maps `(chains, dim) -> (chains,)` and must be separable across chains (see
 `radium_core.logdensity`). Modes: MALA = grad + MH + stochastic; RMH = no grad + MH; ULA = grad,
@@ -41,6 +45,9 @@ class StepInfo(NamedTuple):
     is_accepted: Array  # (chains,) bool
     is_nan: Array  # (chains,) bool: the proposal's log-density or gradient was non-finite
     grad_norm: Array  # (chains,) norm of the stored (clipped) gradient after the step
+    # (chains,) min(1, Metropolis-Hastings ratio) of this proposal, also where the kernel does not
+    # apply it (ULA, GD): the statistic that step-size adaptation steers toward its target
+    metropolis_probability: Array
 
 
 def chain_noise(keys: Array, dim: int) -> tuple[Array, Array]:
@@ -57,7 +64,7 @@ def chain_noise(keys: Array, dim: int) -> tuple[Array, Array]:
 def clip_to_norm(grad: Array, max_norm: Array) -> Array:
     """Rescale each row of `grad: (chains, dim)` whose L2 norm exceeds `max_norm: (chains,)` to that norm.
 
-    The reference's "normalize_gradients": the threshold is relative to the noise norm (≈ sqrt(dim)).
+    The threshold is relative to the noise norm (about sqrt(dim)), as in the research code.
     """
     norm = jnp.linalg.norm(grad, axis=-1)
     factor = jnp.where(norm > max_norm, max_norm / jnp.where(norm > 0, norm, 1.0), 1.0)
@@ -72,9 +79,10 @@ def _evaluate(logdensity_fn: PopulationLogdensity, position: Array, use_gradient
 
 
 def init(position: Array, logdensity_fn: PopulationLogdensity, grad_clip: float = jnp.inf,
-         use_gradients: bool = True) -> SamplerState:
+         use_gradients: bool = True, scale: Array | None = None) -> SamplerState:
     """Start chains at `position: (c, d)`: evaluate log-density and gradient, clean and clip them.
 
+    The stored gradient is the preconditioned one, `scale * grad` (`scale: (d,)`, None: ones).
     The init clip threshold is grad_clip * sqrt(d), the expected norm of a N(0, I_d) draw (the step
     uses the actual draw's norm). Non-finite gradient entries become 0 and a non-finite log-density
     becomes -inf, so the state never holds NaN and any finite proposal is accepted from there.
@@ -82,44 +90,54 @@ def init(position: Array, logdensity_fn: PopulationLogdensity, grad_clip: float 
     position = jnp.asarray(position)
     logdensity, grad = _evaluate(logdensity_fn, position, use_gradients)
     grad = jnp.where(jnp.isfinite(grad), grad, 0.0)
+    if scale is not None:
+        grad = scale * grad
     threshold = jnp.full(position.shape[:1], grad_clip * jnp.sqrt(position.shape[-1]), dtype=position.dtype)
     grad = clip_to_norm(grad, threshold)
     logdensity = jnp.where(jnp.isfinite(logdensity), logdensity, -jnp.inf)
     return SamplerState(position, logdensity, grad)
 
 
-def _log_transition(to: Array, start: Array, start_grad: Array, step_size) -> Array:
-    """log q(to | start) up to a constant, for the Langevin proposal N(start + step*g, 2 step I)."""
-    residual = to - start - step_size * start_grad
-    return -jnp.sum(residual**2, axis=-1) / (4.0 * step_size)
+def _log_transition(to: Array, start: Array, start_grad: Array, step_size, scale) -> Array:
+    """log q(to | start) up to a constant, for the preconditioned Langevin proposal
+    N(start + step * s * g~, 2 step diag(s^2)), where g~ = s * g is the stored gradient."""
+    residual = (to - start - step_size * (scale * start_grad)) / scale
+    return -jnp.sum(residual**2, axis=-1) / (4.0 * step_size[:, 0])
 
 
 def build_kernel(use_gradients: bool, use_mh: bool, grad_clip: float = jnp.inf) -> Callable:
-    """Build `kernel(keys, state, logdensity_fn, step_size, stochastic) -> (SamplerState, StepInfo)`.
+    """Build `kernel(keys, state, logdensity_fn, step_size, stochastic, scale) -> (SamplerState, StepInfo)`.
 
-    `use_gradients`, `use_mh` and `grad_clip` are static; `step_size` and `stochastic` may be traced.
+    `use_gradients`, `use_mh` and `grad_clip` are static; `step_size` (scalar or `(chains,)`),
+    `stochastic` and `scale` (`(dim,)`, None: ones) may be traced. The clip applies to the
+    preconditioned gradient, relative to the norm of the (whitened) noise draw.
     """
 
     def kernel(keys: Array, state: SamplerState, logdensity_fn: PopulationLogdensity,
-               step_size, stochastic=True) -> tuple[SamplerState, StepInfo]:
+               step_size, stochastic=True, scale: Array | None = None) -> tuple[SamplerState, StepInfo]:
         position = state.position
+        dim = position.shape[-1]
+        scale = jnp.ones((dim,), position.dtype) if scale is None else jnp.asarray(scale, position.dtype)
+        step = jnp.broadcast_to(jnp.asarray(step_size, position.dtype), position.shape[:1])[:, None]
         grad = state.logdensity_grad if use_gradients else jnp.zeros_like(position)
-        xi, log_uniform = chain_noise(keys, position.shape[-1])
-        noise_scale = jnp.where(stochastic, jnp.sqrt(2.0 * step_size), 0.0)
-        proposal = position + step_size * grad + noise_scale * xi
+        xi, log_uniform = chain_noise(keys, dim)
+        noise_scale = jnp.where(stochastic, jnp.sqrt(2.0 * step), 0.0)
+        proposal = position + step * (scale * grad) + noise_scale * (scale * xi)
 
         new_logdensity, new_grad = _evaluate(logdensity_fn, proposal, use_gradients)
-        # reference §1.5 step 4: a non-finite log-density rules the proposal out; non-finite
-        # gradient entries become 0 (rejecting those points too would give them zero weight)
+        # a non-finite log-density rules the proposal out; non-finite gradient entries become 0
+        # (rejecting those points too would give them zero weight)
         is_nan = ~jnp.isfinite(new_logdensity)
-        new_grad = jnp.where(jnp.isfinite(new_grad), new_grad, 0.0)
+        new_grad = scale * jnp.where(jnp.isfinite(new_grad), new_grad, 0.0)
         new_grad = clip_to_norm(new_grad, jnp.linalg.norm(xi, axis=-1) * grad_clip)
 
+        # the Langevin kernel's ratio; for RMH (no gradients) the transition terms cancel
+        log_alpha = (new_logdensity - state.logdensity
+                     + _log_transition(position, proposal, new_grad, step, scale)
+                     - _log_transition(proposal, position, grad, step, scale))
+        log_alpha = jnp.where(jnp.isnan(log_alpha), -jnp.inf, log_alpha)
+        metropolis_probability = jnp.where(is_nan, 0.0, jnp.exp(jnp.minimum(log_alpha, 0.0)))
         if use_mh:
-            log_alpha = (new_logdensity - state.logdensity
-                         + _log_transition(position, proposal, new_grad, step_size)
-                         - _log_transition(proposal, position, grad, step_size))
-            log_alpha = jnp.where(jnp.isnan(log_alpha), -jnp.inf, log_alpha)
             mh_accept = jnp.where(stochastic, log_uniform < log_alpha, True)
             acceptance_rate = jnp.where(stochastic, jnp.exp(jnp.minimum(log_alpha, 0.0)), 1.0)
         else:
@@ -135,7 +153,7 @@ def build_kernel(use_gradients: bool, use_mh: bool, grad_clip: float = jnp.inf) 
             logdensity_grad=jnp.where(keep, new_grad, state.logdensity_grad),
         )
         info = StepInfo(acceptance_rate, is_accepted, is_nan,
-                        jnp.linalg.norm(new_state.logdensity_grad, axis=-1))
+                        jnp.linalg.norm(new_state.logdensity_grad, axis=-1), metropolis_probability)
         return new_state, info
 
     return kernel

@@ -1,7 +1,7 @@
 """Round schedules of RADIUM: the tempering factor tau_i and the quench rounds.
 
 Tempering (paper Alg. 1) eases the chains from the prior into the posterior; quenching turns
-the noise off in the last rounds so MALA ends as plain gradient ascent (reference §1.2).
+the noise off in the last rounds so MALA ends as plain gradient ascent.
 """
 
 from __future__ import annotations

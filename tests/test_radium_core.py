@@ -252,8 +252,9 @@ def test_the_parametric_update_takes_the_sampler_numbers_as_arguments_and_compil
                               perturbation_stddev=0.3, baseline_update_rate=0.9)
     results = []
     for settings in (SETTINGS, other):
-        numbers = rounds.SamplerNumbers(*(np.float32(v) for v in rounds.sampler_numbers(settings)))
-        got = update(keys, thetas, phis, 0.5, True, numbers)
+        numbers = rounds.SamplerNumbers(*(np.float32(v) for v in rounds.sampler_numbers(settings, 2)))
+        tuning = rounds.fixed_tuning(np.full(RADIUM_N, settings.step_size, np.float32))
+        got = update(keys, thetas, phis, 0.5, True, numbers, tuning, False)[:3]
         want = fast_jit(rounds.make_population_update(PROBLEM, method, settings, keys_lib.REPAIR))(
             keys, thetas, phis, 0.5, True)
         for leaf_got, leaf_want in zip(jax.tree.leaves(got), jax.tree.leaves(want)):
