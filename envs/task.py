@@ -59,6 +59,9 @@ class Task:
                                                 test-set evaluation); None: cost_batch with theta
                                                 broadcast; `shared_policy_batch` for networks
       simulate(theta, phi) -> mapping           the full outcome, for inspection and export
+      theta_center: (theta_dim,) or None        a trained policy's weights that the repair should
+                                                stay near (network policies); theta_blocks are then
+                                                its layers. None: theta's prior is the task's own
     """
 
     name: str
@@ -76,6 +79,7 @@ class Task:
     cost_batch: Callable[[Array, Array], Array] | None = None
     cost_grid: Callable[[Array, Array], Array] | None = None
     policy_batch: Callable[[Array, Array], Array] | None = None
+    theta_center: Array | None = None
     description: str = ""
     metadata: Mapping[str, Any] = field(default_factory=dict)
 

@@ -28,6 +28,10 @@ EXECUTOR_NAMES = ("local", "ray")
 PositiveIntOrAuto = Union[int, Literal["auto"]]
 # true, false or "auto" (the executor decides); checked by _coerce.
 BoolOrAuto = Union[bool, Literal["auto"]]
+# A positive number, or "auto" (tuned during the run); checked by _coerce.
+FloatOrAuto = Union[float, Literal["auto"]]
+PRECONDITIONERS = ("none", "block")
+THETA_PRIORS = ("auto", "task", "gaussian")
 
 
 class ConfigError(ValueError):
@@ -38,18 +42,71 @@ class ConfigError(ValueError):
 class SamplerConfig:
     """Step settings of one population's chains (repair = theta, predict = phi)."""
 
-    step_size: float = 1e-3
-    grad_clip: float = math.inf  # clip the gradient norm at grad_clip * |noise|
+    # "auto": adapted by dual averaging toward target_acceptance in the warm-up rounds
+    # (adaptation.warmup_rounds), starting from initial_step_size, then held fixed; or a number
+    step_size: FloatOrAuto = "auto"
+    initial_step_size: float = 1e-3  # where step_size auto starts (ignored for a number)
+    # what step_size auto aims at: null = 0.23 for random-walk kernels (r0), else 0.57 (MALA's
+    # optimum; for kernels without an MH test, the probability MALA would accept their move)
+    target_acceptance: Optional[float] = None
+    # "block": a fixed diagonal scale per block (a network layer, a named parameter block): the
+    # policy's per-layer RMS, or the prior's per-block spread; "none": one scale for all coordinates
+    preconditioner: str = "block"
+    grad_clip: float = math.inf  # clip the (preconditioned) gradient norm at grad_clip * |noise|
     potential_scale: float = 1.0  # L in -L * elu(...)
     # w in w * log prior + tau * potential (1: the paper). On the vision tasks' block-mean Gaussian
     # prior around theta0 (scale 1), w = 1 / s^2 is the research code's dp_logprior_scale s.
     prior_weight: float = 1.0
 
     def validate(self, prefix: str) -> None:
-        _positive(f"{prefix}.step_size", self.step_size)
+        if self.step_size != "auto":
+            _positive(f"{prefix}.step_size", self.step_size)
+        _positive(f"{prefix}.initial_step_size", self.initial_step_size)
+        if self.target_acceptance is not None and not 0.0 < self.target_acceptance < 1.0:
+            raise ConfigError(f"{prefix}.target_acceptance must be null (the kernel's) or in (0, 1), "
+                              f"got {self.target_acceptance!r}")
+        if self.preconditioner not in PRECONDITIONERS:
+            raise ConfigError(f"{prefix}.preconditioner must be one of {', '.join(PRECONDITIONERS)}, "
+                              f"got {self.preconditioner!r}")
         _positive(f"{prefix}.grad_clip", self.grad_clip, allow_inf=True)
         _positive(f"{prefix}.potential_scale", self.potential_scale)
         _positive(f"{prefix}.prior_weight", self.prior_weight)
+
+
+@dataclass(frozen=True)
+class AdaptationConfig:
+    """When step_size auto adapts: the first warmup_rounds rounds; afterwards it is fixed."""
+
+    # rounds of adaptation: "auto" = 30 % of the rounds (at least 1, and at most rounds - 1)
+    warmup_rounds: PositiveIntOrAuto = "auto"
+
+    def validate(self, prefix: str) -> None:
+        pass
+
+    def rounds_for(self, rounds: int) -> int:
+        """The number of warm-up rounds of a run of `rounds` rounds."""
+        if self.warmup_rounds == "auto":
+            return max(1, min(math.ceil(0.3 * rounds), rounds - 1))
+        return min(int(self.warmup_rounds), rounds)
+
+
+@dataclass(frozen=True)
+class ThetaPriorConfig:
+    """The repair chains' prior over theta.
+
+    "gaussian": N(theta0, (relative_scale * s_b)^2) per weight, summed over all weights, where s_b
+    is the RMS of theta0's layer b, so the hold on a network grows with its size; "task": the
+    task's own prior (the research code's block mean of log N(theta - theta0; 0, 1) for networks);
+    "auto": gaussian for tasks with a trained policy (theta_center), else the task's.
+    """
+
+    kind: str = "auto"
+    relative_scale: float = 0.05
+
+    def validate(self, prefix: str) -> None:
+        if self.kind not in THETA_PRIORS:
+            raise ConfigError(f"{prefix}.kind must be one of {', '.join(THETA_PRIORS)}, got {self.kind!r}")
+        _positive(f"{prefix}.relative_scale", self.relative_scale)
 
 
 @dataclass(frozen=True)
@@ -154,6 +211,8 @@ class ExperimentConfig:
     tempering_alpha: Optional[float] = 5.0  # tau_i = 1 - exp(-alpha i / N); null = no tempering
     repair: SamplerConfig = field(default_factory=SamplerConfig)
     predict: SamplerConfig = field(default_factory=SamplerConfig)
+    adaptation: AdaptationConfig = field(default_factory=AdaptationConfig)
+    theta_prior: ThetaPriorConfig = field(default_factory=ThetaPriorConfig)
     l2c: L2CConfig = field(default_factory=L2CConfig)
     evaluation: EvaluationConfig = field(default_factory=EvaluationConfig)
     tracking: TrackingConfig = field(default_factory=TrackingConfig)
@@ -181,7 +240,8 @@ class ExperimentConfig:
                               f"rounds={self.rounds} quench_rounds={self.rounds // 2}")
         if self.tempering_alpha is not None:
             _positive("tempering_alpha", self.tempering_alpha)
-        for name in ("repair", "predict", "l2c", "evaluation", "tracking", "output", "ray"):
+        for name in ("repair", "predict", "adaptation", "theta_prior", "l2c", "evaluation", "tracking",
+                     "output", "ray"):
             getattr(self, name).validate(name)
         return self
 
@@ -229,6 +289,10 @@ def _coerce(path: str, value: Any, tp: Any) -> Any:
         if value == "auto" or (isinstance(value, int) and not isinstance(value, bool) and value >= 1):
             return value
         raise ConfigError(f"{path} must be a positive integer or 'auto', got {value!r}")
+    if tp == FloatOrAuto:
+        if value == "auto":
+            return value
+        return _coerce(path, value, float)
     if tp == BoolOrAuto:
         if value == "auto" or isinstance(value, bool):
             return value

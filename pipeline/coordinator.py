@@ -38,17 +38,24 @@ def new_run_id() -> str:
     return f"{time.strftime('%Y%m%d-%H%M%S')}-{secrets.token_hex(3)}"
 
 
-def round_settings(config: ExperimentConfig):
+def round_settings(config: ExperimentConfig, options=None):
+    """Each population's RoundSettings; `options` (pipeline.tuning.kernel_options) sets the
+    repair prior's weight (the Gaussian prior's relative scale enters there)."""
+    from pipeline.tuning import KernelOptions, prior_weight
     from radium_core.rounds import RoundSettings
 
-    def make(section):
-        return RoundSettings(steps_per_round=config.steps_per_round, step_size=section.step_size,
+    options = options or {}
+
+    def make(name, section):
+        step = section.initial_step_size if section.step_size == "auto" else section.step_size
+        weight = prior_weight(config, options.get(name, KernelOptions()), section.prior_weight)
+        return RoundSettings(steps_per_round=config.steps_per_round, step_size=step,
                              grad_clip=section.grad_clip, potential_scale=section.potential_scale,
-                             prior_weight=section.prior_weight,
+                             prior_weight=weight,
                              perturbation_stddev=config.l2c.perturbation_stddev,
                              baseline_update_rate=config.l2c.baseline_update_rate)
 
-    return {"repair": make(config.repair), "predict": make(config.predict)}
+    return {"repair": make("repair", config.repair), "predict": make("predict", config.predict)}
 
 
 def _prefixed(prefix: str, m: dict[str, Any]) -> dict[str, float]:
@@ -125,11 +132,14 @@ def run_experiment(config: ExperimentConfig, run_id: str | None = None, console=
     from pipeline.tracking import make_tracker
     from radium_core.keys import init_keys
     from radium_core.methods import get_method
+    from pipeline.tuning import StepSizes, kernel_options, tuning_from_json, tuning_to_json
     from radium_core.rounds import round_schedule
 
     console = console or Console(stderr=True)
     task = make_task(config.task)
     method = get_method(config.method)._replace(quench_dps_only=config.quench_dps_only)
+    options = kernel_options(config, task)
+    step_sizes = StepSizes(config, method)
     run_id = checkpoint.run_id if checkpoint is not None else (run_id or new_run_id())
     run_dir = run_dir_for(config, run_id)
 
@@ -174,8 +184,13 @@ def run_experiment(config: ExperimentConfig, run_id: str | None = None, console=
                             "sample_budget": config.rounds * config.steps_per_round * config.chains})
     if checkpoint is not None:
         tracker.set_tags({"resumed_from_round": str(state.round_index), "executor": config.executor})
-    executor = make_executor(config.executor, task, method, round_settings(config), config.seed,
-                             ray_config=config.ray)
+    executor = make_executor(config.executor, task, method, round_settings(config, options),
+                             config.seed, ray_config=config.ray, options=options)
+    # each population's per-chain step sizes, as the next round starts from them
+    tunings = ({name: tuning_from_json(data) for name, data in state.extra["tuning"].items()}
+               if "tuning" in state.extra else
+               {name: step_sizes.initial(name) for name in ("repair", "predict")})
+    state_tunings = dict(tunings)  # those of the last completed (checkpointed) round
     status = "FAILED"
 
     checkpointed = [checkpoint is not None]  # until then a Ctrl-C leaves nothing to resume
@@ -185,6 +200,7 @@ def run_experiment(config: ExperimentConfig, run_id: str | None = None, console=
         state.round_index = round_index
         state.elapsed_seconds = previous_seconds + time.perf_counter() - wall_start
         state.extra["actor_restarts"] = int(getattr(executor, "restarts", 0))
+        state.extra["tuning"] = {name: tuning_to_json(t) for name, t in state_tunings.items()}
         save_checkpoint(run_dir, state)
 
     try:
@@ -216,9 +232,17 @@ def run_experiment(config: ExperimentConfig, run_id: str | None = None, console=
                                        config.tempering_alpha)
                 return float(sched.tau), bool(sched.repair_stochastic), bool(sched.predict_stochastic)
 
-            def submit_repair(i: int):
-                tau, repair_noise, _ = schedule_of(i)
-                return executor.submit("repair", i, tau, repair_noise, state.phis)
+            def submit(population: str, i: int, others: np.ndarray):
+                tau, repair_noise, predict_noise = schedule_of(i)
+                noise = repair_noise if population == "repair" else predict_noise
+                return executor.submit(population, i, tau, noise, others, tunings[population],
+                                       step_sizes.adapts(population, i))
+
+            def take(population: str, i: int, res) -> dict[str, float]:
+                """Keep round i's step sizes for round i + 1; their figures for the round's row."""
+                tunings[population] = step_sizes.after_round(population, i, res.tuning)
+                return {f"{population}/step_size": float(np.exp(np.mean(np.log(res.tuning.step_size)))),
+                        f"{population}/metropolis_probability": float(np.mean(res.metropolis_probability))}
 
             evaluations = ThreadPoolExecutor(max_workers=1, thread_name_prefix="radium-eval")
             stack.callback(evaluations.shutdown, wait=False, cancel_futures=True)
@@ -250,7 +274,8 @@ def run_experiment(config: ExperimentConfig, run_id: str | None = None, console=
                 metrics, repaired, last_failure_costs = evaluation.result()
                 m.update(metrics)
                 (state.thetas, state.phis, state.theta_logdensity, state.phi_logdensity,
-                 state.best_chain) = snapshot
+                 state.best_chain, round_tunings) = snapshot
+                state_tunings.update(round_tunings)
                 if repaired is not None:
                     state.repaired = repaired
                 m["best_chain"] = state.best_chain
@@ -271,7 +296,7 @@ def run_experiment(config: ExperimentConfig, run_id: str | None = None, console=
             # in-process kernels + a task whose cost calls LAPACK: no overlap (see blocks_xla_pool)
             serial_evaluation = config.executor == "local" and evaluator.blocks_xla_pool
             loop_start = last_finish = time.perf_counter()
-            pending = submit_repair(first_round) if method.repair and first_round <= config.rounds else None
+            pending = submit("repair", first_round, state.phis) if method.repair and first_round <= config.rounds else None
             unfinished = None  # (round, snapshot, metrics, evaluation future) awaiting finish
             for i in range(first_round, config.rounds + 1):
                 if interrupted.is_set():
@@ -284,9 +309,9 @@ def run_experiment(config: ExperimentConfig, run_id: str | None = None, console=
                     pending = None
                     check_finite(task.name, "repair log-density", res.logdensity, i)
                     thetas, theta_logdensity = res.positions, res.logdensity
-                    m.update(_population_metrics("repair", res))
+                    m.update(_population_metrics("repair", res), **take("repair", i, res))
                 # round i's prediction is in flight while round i-1 is checkpointed and logged
-                predicting = executor.submit("predict", i, tau, predict_noise, thetas) if method.predict else None
+                predicting = submit("predict", i, thetas) if method.predict else None
                 if unfinished is not None:
                     finish(*unfinished)
                     unfinished = None
@@ -294,16 +319,15 @@ def run_experiment(config: ExperimentConfig, run_id: str | None = None, console=
                     res = executor.result(predicting)
                     check_finite(task.name, "failure log-density", res.logdensity, i)
                     phis, phi_logdensity = res.positions, res.logdensity
-                    m.update(_population_metrics("predict", res))
+                    m.update(_population_metrics("predict", res), **take("predict", i, res))
                 best = int(np.argmax(theta_logdensity)) if method.repair else 0
                 evaluation = None
                 if serial_evaluation:  # finished before the next kernel is in flight
                     evaluation = Future()
                     evaluation.set_result(evaluate(i, thetas, phis, best))
                 if method.repair and i < config.rounds:
-                    tau_next, noise_next, _ = schedule_of(i + 1)
-                    pending = executor.submit("repair", i + 1, tau_next, noise_next, phis)
-                snapshot = (thetas, phis, theta_logdensity, phi_logdensity, best)
+                    pending = submit("repair", i + 1, phis)
+                snapshot = (thetas, phis, theta_logdensity, phi_logdensity, best, dict(tunings))
                 unfinished = (i, snapshot, m,
                               evaluation or evaluations.submit(evaluate, i, thetas, phis, best))
             if unfinished is not None:
@@ -337,7 +361,8 @@ def run_experiment(config: ExperimentConfig, run_id: str | None = None, console=
             failure_costs=failure_costs, history=state.history, wall_time=wall, tracker=tracker,
             experiment=experiment, resumed_from=first_round - 1 if checkpoint is not None else None,
             timing=timing, git=state.extra.get("git", code),
-            git_resumed=code if checkpoint is not None else None)
+            git_resumed=code if checkpoint is not None else None,
+            step_sizes=step_sizes.summary(state_tunings))
         tracker.log_metrics({**_prefixed("final/initial", state.initial),
                              **_prefixed("final/repaired", state.repaired),
                              "final/wall_time_seconds": wall,

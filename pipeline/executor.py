@@ -17,8 +17,10 @@ import numpy as np
 
 from radium_core import keys as chain_keys
 from radium_core.methods import Method
-from radium_core.rounds import (RoundSettings, SamplerNumbers, make_parametric_population_update,
-                                sampler_numbers)
+from radium_core.rounds import (ChainTuning, RoundSettings, SamplerNumbers,
+                                make_parametric_population_update, sampler_numbers)
+from pipeline.tuning import (KernelOptions, as_numpy, cached_population_scale, fixed,
+                             population_scale, task_for_kernels)
 
 POPULATIONS = {"repair": chain_keys.REPAIR, "predict": chain_keys.PREDICT}
 
@@ -32,6 +34,8 @@ class PopulationResult:
     acceptance_rate: np.ndarray  # (chains,)
     nan_count: np.ndarray  # (chains,)
     grad_norm: np.ndarray  # (chains,)
+    metropolis_probability: np.ndarray  # (chains,) mean over the round's steps (what adaptation steers)
+    tuning: ChainTuning  # each chain's step size (and adaptation state) after the round
     compute_seconds: float = 0.0  # the jitted update itself (distributed: the slowest worker's)
     overhead_seconds: float = 0.0  # the rest of advance(): transfers, scheduling, waiting (0 in-process)
 
@@ -41,11 +45,13 @@ class ChainExecutor(Protocol):
         """Place (or re-seed) all chains at these positions: the state after round `state_round`."""
 
     def advance(self, population: str, round_index: int, tau: float, stochastic: bool,
-                others: np.ndarray) -> PopulationResult:
-        """Run one round (K steps) of `population` ('repair' | 'predict') against `others`."""
+                others: np.ndarray, tuning: ChainTuning | None = None,
+                adapt: bool = False) -> PopulationResult:
+        """Run one round (K steps) of `population` ('repair' | 'predict') against `others`, each
+        chain with its step size in `tuning` (None: the settings' step), adapting it if `adapt`."""
 
     def submit(self, population: str, round_index: int, tau: float, stochastic: bool,
-               others: np.ndarray):
+               others: np.ndarray, tuning: ChainTuning | None = None, adapt: bool = False):
         """Start what `advance` does and return at once; `result(handle)` waits for it, so the
         coordinator can evaluate the previous round meanwhile."""
 
@@ -88,17 +94,18 @@ def with_jitted_cost_batch(problem):
 
 
 @functools.lru_cache(maxsize=16)
-def _task_with_jitted_cost_batch(task_name: str):
+def _task_with_jitted_cost_batch(task_name: str, options: KernelOptions):
     from envs import make_task
 
-    return with_jitted_cost_batch(make_task(task_name))
+    return with_jitted_cost_batch(task_for_kernels(make_task(task_name), options))
 
 
 @functools.lru_cache(maxsize=32)
-def _jitted_update(task_name: str, method: Method, steps_per_round: int, population: int):
+def _jitted_update(task_name: str, method: Method, steps_per_round: int, population: int,
+                   options: KernelOptions):
     import jax
 
-    problem = _task_with_jitted_cost_batch(task_name)
+    problem = _task_with_jitted_cost_batch(task_name, options)
     return jax.jit(make_parametric_population_update(problem, method, steps_per_round, population))
 
 
@@ -112,38 +119,56 @@ class PopulationUpdate:
     """
 
     jitted: object  # jax.jit of make_parametric_population_update(...)
-    numbers: SamplerNumbers  # () float32 arrays (arrays, not scalars: pipeline.compile keys them by shape)
+    # () float32 arrays and the (dim,) preconditioner (arrays, not scalars: pipeline.compile keys
+    # them by shape)
+    numbers: SamplerNumbers
 
-    def arguments(self, keys, positions, others, tau, stochastic) -> tuple:
-        return (keys, positions, others, tau, stochastic, self.numbers)
+    def default_tuning(self, chains: int) -> ChainTuning:
+        """Every chain at the settings' fixed step size."""
+        return fixed(np.full(chains, self.numbers.step_size, np.float32))
 
-    def __call__(self, keys, positions, others, tau, stochastic):
-        return self.jitted(*self.arguments(keys, positions, others, tau, stochastic))
+    def arguments(self, keys, positions, others, tau, stochastic, tuning=None, adapt=False) -> tuple:
+        if tuning is None:
+            tuning = self.default_tuning(positions.shape[0])
+        return (keys, positions, others, tau, stochastic, self.numbers, tuning, np.bool_(adapt))
+
+    def __call__(self, keys, positions, others, tau, stochastic, tuning=None, adapt=False):
+        return self.jitted(*self.arguments(keys, positions, others, tau, stochastic, tuning, adapt))
 
 
-def jitted_population_update(problem, method: Method, settings: RoundSettings,
-                             population: int) -> PopulationUpdate:
-    """The population update for `settings`, jitted once per (task, method, K, population) and
-    shared by every run in this process for a registered task (tests and sweeps trace once)."""
+def jitted_population_update(problem, method: Method, settings: RoundSettings, population: int,
+                             options: KernelOptions = KernelOptions()) -> PopulationUpdate:
+    """The population update for `settings` and `options`, jitted once per (task, method, K,
+    population, options) and shared by every run in this process for a registered task (tests
+    and sweeps trace once)."""
     from envs import make_task
     from envs.registry import task_names
 
-    numbers = SamplerNumbers(*(np.asarray(v, np.float32) for v in sampler_numbers(settings)))
-    if getattr(problem, "name", None) in task_names() and make_task(problem.name) is problem:
+    name = "repair" if population == chain_keys.REPAIR else "predict"
+    registered = getattr(problem, "name", None) in task_names() and make_task(problem.name) is problem
+    scale = (cached_population_scale(problem.name, name, options.preconditioner) if registered
+             else population_scale(problem, name, options.preconditioner))
+    numbers = SamplerNumbers(*(np.asarray(v, np.float32)
+                               for v in sampler_numbers(settings._replace(scale=scale))))
+    if registered:
         return PopulationUpdate(_jitted_update(problem.name, method, settings.steps_per_round,
-                                               population), numbers)
+                                               population, options), numbers)
     import jax
 
     return PopulationUpdate(jax.jit(make_parametric_population_update(
-        with_jitted_cost_batch(problem), method, settings.steps_per_round, population)), numbers)
+        with_jitted_cost_batch(task_for_kernels(problem, options)), method, settings.steps_per_round,
+        population)), numbers)
 
 
 class LocalExecutor:
     """All chains of each population vectorised in this process, one jitted K-step update each."""
 
-    def __init__(self, problem, method: Method, settings: dict[str, RoundSettings], seed: int):
+    def __init__(self, problem, method: Method, settings: dict[str, RoundSettings], seed: int,
+                 options: dict[str, KernelOptions] | None = None):
         self._seed = seed
-        self._jitted = {name: jitted_population_update(problem, method, settings[name], pop_id)
+        options = options or {}
+        self._jitted = {name: jitted_population_update(problem, method, settings[name], pop_id,
+                                                       options.get(name, KernelOptions()))
                         for name, pop_id in POPULATIONS.items()}
         self._updates: dict = {}  # compiled for the current shapes by set_populations
         self._positions: dict[str, np.ndarray] = {}
@@ -170,7 +195,7 @@ class LocalExecutor:
         self._updates = {name: future.result() for name, future in futures.items()}
 
     def submit(self, population: str, round_index: int, tau: float, stochastic: bool,
-               others: np.ndarray):
+               others: np.ndarray, tuning: ChainTuning | None = None, adapt: bool = False):
         """Start the compiled update in the kernel thread and return at once; the caller may
         checkpoint and log meanwhile without that time counting as the update's."""
         from concurrent.futures import ThreadPoolExecutor
@@ -182,7 +207,7 @@ class LocalExecutor:
         keys = round_keys(self._seed, POPULATIONS[population], np.arange(positions.shape[0]),
                           round_index)
         args = self._jitted[population].arguments(keys, positions, np.asarray(others, np.float32),
-                                                  np.float32(tau), np.bool_(stochastic))
+                                                  np.float32(tau), np.bool_(stochastic), tuning, adapt)
 
         def run():
             start = time.perf_counter()
@@ -194,18 +219,20 @@ class LocalExecutor:
         return population, self._kernel_thread.submit(run)
 
     def advance(self, population: str, round_index: int, tau: float, stochastic: bool,
-                others: np.ndarray) -> PopulationResult:
-        return self.result(self.submit(population, round_index, tau, stochastic, others))
+                others: np.ndarray, tuning: ChainTuning | None = None,
+                adapt: bool = False) -> PopulationResult:
+        return self.result(self.submit(population, round_index, tau, stochastic, others, tuning, adapt))
 
     def result(self, handle) -> PopulationResult:
         population, future = handle
-        (new_positions, logdensity, info), elapsed = future.result()
+        (new_positions, logdensity, info, tuning), elapsed = future.result()
         self._positions[population] = np.asarray(new_positions)
         return PopulationResult(
             positions=np.asarray(new_positions), logdensity=np.asarray(logdensity),
             acceptance_rate=np.asarray(info.acceptance_rate),
             nan_count=np.asarray(info.nan_count), grad_norm=np.asarray(info.grad_norm),
-            compute_seconds=elapsed)
+            metropolis_probability=np.asarray(info.metropolis_probability),
+            tuning=as_numpy(tuning), compute_seconds=elapsed)
 
     def close(self) -> None:
         self._updates.clear()
@@ -227,14 +254,15 @@ def prepare_executor(name: str, ray_config=None) -> None:
 
 
 def make_executor(name: str, problem, method: Method, settings: dict[str, RoundSettings],
-                  seed: int, ray_config=None) -> ChainExecutor:
+                  seed: int, ray_config=None,
+                  options: dict[str, KernelOptions] | None = None) -> ChainExecutor:
     """The executor called `name`; `ray_config` (pipeline.config.RayConfig) is used by 'ray' only."""
     if name == "local":
-        return LocalExecutor(problem, method, settings, seed)
+        return LocalExecutor(problem, method, settings, seed, options)
     if name == "ray":
         from pipeline.ray_executor import RayExecutor  # imports ray: only when asked for
 
-        return RayExecutor(problem, method, settings, seed,
+        return RayExecutor(problem, method, settings, seed, options=options,
                            address=getattr(ray_config, "address", None),
                            chains_per_actor=getattr(ray_config, "chains_per_actor", "auto"),
                            max_restarts=getattr(ray_config, "max_restarts", 3),

@@ -16,6 +16,17 @@ from hardware_export.parquet import write_failure_set, write_policy
 from hardware_export.provenance import git_revision, versions
 from radium_core.evaluation import repair_verdict
 
+# What the failure set's counts are, for a reader of summary.json who compares them with the
+# test-set failure rate.
+FAILURE_SET_MEANING = (
+    "size: the prediction chains' final environments, sampled to make the final policy fail "
+    "(each a likely failure, weighted by the prior); failures: how many of them do make it fail "
+    "(J > failure_level). This is a search for failure modes, not a failure rate: the share of "
+    "prior environments the policy fails on is repaired.failure_rate, measured on the i.i.d. "
+    "test set. A failure count of 0 means the search found no remaining failure of the final "
+    "policy, which can still fail on rare test environments.")
+
+
 def _mean_pairwise_distance(x: np.ndarray) -> float:
     if x.shape[0] < 2:
         return 0.0
@@ -26,9 +37,11 @@ def _mean_pairwise_distance(x: np.ndarray) -> float:
 def write_run_outputs(*, run_dir: Path, run_id: str, config, task, method, initial, repaired,
                       final_theta, best_chain, phis, phi_logdensity, failure_costs, history,
                       wall_time, tracker, experiment, resumed_from=None,
-                      timing=None, git: str | None = None, git_resumed: str | None = None) -> dict[str, Any]:
+                      timing=None, git: str | None = None, git_resumed: str | None = None,
+                      step_sizes: dict[str, Any] | None = None) -> dict[str, Any]:
     """git: the code revision the run started with (read at its start: commits made while it
-    runs are not its code); git_resumed: the revision a resumed run continued with."""
+    runs are not its code); git_resumed: the revision a resumed run continued with;
+    step_sizes: pipeline.tuning.StepSizes.summary of the run's last round."""
     import pandas as pd
 
     run_dir.mkdir(parents=True, exist_ok=True)
@@ -52,7 +65,9 @@ def write_run_outputs(*, run_dir: Path, run_id: str, config, task, method, initi
         "failure_set": {"size": int(phis.shape[0]),
                         "failures": int((failure_costs > task.failure_level).sum()),
                         "mean_cost": float(np.mean(failure_costs)),
-                        "mean_pairwise_distance": _mean_pairwise_distance(phis)},
+                        "mean_pairwise_distance": _mean_pairwise_distance(phis),
+                        "meaning": FAILURE_SET_MEANING},
+        "step_sizes": step_sizes or {},
         "config": config.to_dict(), "method_flags": method._asdict(),
         "mlflow": {"tracking_uri": getattr(tracker, "uri", None), "experiment": experiment,
                    "experiment_id": tracker.experiment_id, "run_id": tracker.run_id},

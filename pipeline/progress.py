@@ -70,8 +70,15 @@ def print_summary(console: Console, summary: Mapping[str, Any]) -> None:
         console.print(f"repair: {verdict['verdict']} (95% intervals of the test failure rate "
                       f"{'disjoint' if verdict['verdict'] == 'better' else 'overlap'})")
     fs = summary["failure_set"]
-    console.print(f"predicted failures: {fs['failures']} of {fs['size']} chains above J* = "
-                  f"{summary['failure_level']}; mean pairwise distance {fs['mean_pairwise_distance']:.3f}")
+    console.print(f"failure search: {fs['failures']} of the {fs['size']} environments sampled to "
+                  f"break the final policy make it fail (J > J* = {summary['failure_level']}); "
+                  f"mean pairwise distance {fs['mean_pairwise_distance']:.3f}. The failure rate is "
+                  f"the test set's, above; the search finds failure modes, it does not count them.")
+    steps = summary.get("step_sizes") or {}
+    if steps:
+        console.print("step sizes: " + "; ".join(
+            f"{name} {s['step_size']:.3g} ({'adapted to acceptance ' + format(s['target_acceptance'], 'g') if s['mode'] == 'auto' else 'fixed'}"
+            f", preconditioner {s['preconditioner']})" for name, s in steps.items()))
     console.print(f"wall time {summary['wall_time_seconds']:.1f} s · outputs {summary['run_dir']}")
     if summary.get("mlflow", {}).get("run_id"):
         console.print(f"MLflow run {summary['mlflow']['run_id']} "

@@ -48,6 +48,7 @@ import ray
 
 from pipeline.executor import POPULATIONS, PopulationResult
 from pipeline.runtime import project_dir
+from pipeline.tuning import KernelOptions, as_numpy, concatenate_chains, slice_chains
 from radium_core.methods import Method
 from radium_core.rounds import RoundSettings
 
@@ -184,7 +185,8 @@ class ChainActor:
     """A contiguous block of one population's chains and the jitted K-step update that moves them."""
 
     def __init__(self, task_name: str, method: Method, settings: RoundSettings, population: int,
-                 seed: int, chain_indices: Sequence[int], cache_dir: str, cpu: int | None = None):
+                 seed: int, chain_indices: Sequence[int], cache_dir: str, cpu: int | None = None,
+                 options: KernelOptions = KernelOptions()):
         # Only small arguments: Ray re-runs the constructor with them on a restart, and arguments
         # that went through the object store may be gone by then (ray-project/ray#53727). The
         # chains arrive with `ready`; a restarted actor holds none until the driver re-seeds it.
@@ -197,7 +199,8 @@ class ChainActor:
         from pipeline.executor import jitted_population_update
 
         self._task_name = task_name
-        self._update = jitted_population_update(make_task(task_name), method, settings, population)
+        self._update = jitted_population_update(make_task(task_name), method, settings, population,
+                                                options)
         self._population = population
         self._seed = seed
         self._indices = np.asarray(chain_indices, np.int64)
@@ -214,7 +217,8 @@ class ChainActor:
     def pid(self) -> int:
         return os.getpid()
 
-    def _run(self, round_index: int, tau: float, stochastic: bool, others: np.ndarray):
+    def _run(self, round_index: int, tau: float, stochastic: bool, others: np.ndarray,
+             tuning=None, adapt: bool = False):
         import jax
 
         from pipeline.executor import round_keys
@@ -222,29 +226,32 @@ class ChainActor:
         start = time.perf_counter()
         keys = round_keys(self._seed, self._population, self._indices, round_index)
         out = self._update(keys, self._positions, np.asarray(others, np.float32), np.float32(tau),
-                           np.bool_(stochastic))
-        new_positions, logdensity, info = jax.device_get(out)
-        return new_positions, logdensity, info, time.perf_counter() - start
+                           np.bool_(stochastic), tuning, adapt)
+        new_positions, logdensity, info, tuning = jax.device_get(out)
+        return new_positions, logdensity, info, tuning, time.perf_counter() - start
 
     def ready(self, positions: np.ndarray, state_round: int, others: np.ndarray) -> dict[str, float]:
         """Take the chains, then compile (or load from the persistent cache) by running one
         discarded round on the real shapes."""
         self.set_positions(positions, state_round)
-        _, _, _, seconds = self._run(0, 1.0, True, others)
+        *_, seconds = self._run(0, 1.0, True, others)
         pin_to_cpu(self._cpu)
         return {"build_seconds": self._build_seconds, "first_call_seconds": seconds}
 
     def advance(self, round_index: int, state_round: int, tau: float, stochastic: bool,
-                others: np.ndarray):
-        """Run round `round_index` from the state after `state_round` (ChainStateLost otherwise)."""
+                others: np.ndarray, tuning=None, adapt: bool = False):
+        """Run round `round_index` from the state after `state_round` (ChainStateLost otherwise),
+        each chain with its step size in `tuning` (this block's chains; None: the settings')."""
         if self._state_round != state_round:
             held = "no state" if self._state_round == NO_STATE else f"the state of round {self._state_round}"
             raise ChainStateLost(f"chains {self._indices[0]}..{self._indices[-1]} hold {held}, "
                                  f"not that of round {state_round} (actor restarted?)")
-        new_positions, logdensity, info, seconds = self._run(round_index, tau, stochastic, others)
+        new_positions, logdensity, info, tuning, seconds = self._run(round_index, tau, stochastic,
+                                                                     others, tuning, adapt)
         self._positions, self._state_round = np.asarray(new_positions), int(round_index)
         return (self._positions, np.asarray(logdensity), np.asarray(info.acceptance_rate),
-                np.asarray(info.nan_count), np.asarray(info.grad_norm), seconds)
+                np.asarray(info.nan_count), np.asarray(info.grad_norm),
+                np.asarray(info.metropolis_probability), as_numpy(tuning), seconds)
 
 
 @dataclass
@@ -257,6 +264,8 @@ class PendingAdvance:
     stochastic: bool
     others_ref: object  # ray.ObjectRef of the other population's positions
     start: float  # perf_counter at submit
+    tuning: object = None  # ChainTuning of all chains, or None: the settings' step size
+    adapt: bool = False
     refs: list = field(default_factory=list)
 
 
@@ -272,7 +281,8 @@ class RayExecutor:
     def __init__(self, problem, method: Method, settings: dict[str, RoundSettings], seed: int,
                  address: str | None = None, chains_per_actor: int | str = "auto",
                  cache_dir: str | os.PathLike | None = None, max_restarts: int = 3,
-                 reseed_timeout: float = 600.0, pin_cpus: bool | str = False):
+                 reseed_timeout: float = 600.0, pin_cpus: bool | str = False,
+                 options: dict[str, KernelOptions] | None = None):
         from envs import make_task
         from envs.registry import task_names
 
@@ -283,6 +293,7 @@ class RayExecutor:
         chain_blocks(1, chains_per_actor, 1)  # reject a bad chains_per_actor before starting anything
         self._owns_ray = ensure_ray(address) or _started_ray
         self._task_name, self._method, self._settings, self._seed = name, method, settings, seed
+        self._options = {pop: (options or {}).get(pop, KernelOptions()) for pop in POPULATIONS}
         self._chains_per_actor = chains_per_actor
         self._cache_dir = str(cache_dir) if cache_dir is not None else _driver_cache_dir()
         self._max_restarts, self._reseed_timeout = int(max_restarts), float(reseed_timeout)
@@ -329,7 +340,8 @@ class RayExecutor:
             self._actors[name] = [
                 ChainActor.options(**options).remote(
                     self._task_name, self._method, self._settings[name], pop_id, self._seed,
-                    list(range(a, b)), self._cache_dir, cores[k % len(cores)] if pin and cores else None)
+                    list(range(a, b)), self._cache_dir, cores[k % len(cores)] if pin and cores else None,
+                    self._options[name])
                 for k, (a, b) in enumerate(self._blocks[name])]
         self.startup["pinned"] = float(bool(pin))
         self._shapes = shapes
@@ -387,20 +399,24 @@ class RayExecutor:
                                       f"(ray.max_restarts={self._max_restarts} used up?): {err}") from err
 
     def submit(self, population: str, round_index: int, tau: float, stochastic: bool,
-               others: np.ndarray) -> "PendingAdvance":
+               others: np.ndarray, tuning=None, adapt: bool = False) -> "PendingAdvance":
         """Start round `round_index` of `population` on its actors; `result` waits for it."""
         if population not in self._actors:
             raise ValueError(f"population must be one of {', '.join(POPULATIONS)} after "
                              f"set_populations; got {population!r}")
         pending = PendingAdvance(population, int(round_index), float(tau), bool(stochastic),
-                                 ray.put(np.asarray(others, np.float32)), time.perf_counter())
+                                 ray.put(np.asarray(others, np.float32)), time.perf_counter(),
+                                 tuning=None if tuning is None else as_numpy(tuning), adapt=bool(adapt))
         self._launch(pending)
         return pending
 
     def _launch(self, pending: "PendingAdvance") -> None:
+        blocks = self._blocks[pending.population]
         pending.refs = [actor.advance.remote(pending.round_index, self._state_round[pending.population],
-                                             pending.tau, pending.stochastic, pending.others_ref)
-                        for actor in self._actors[pending.population]]
+                                             pending.tau, pending.stochastic, pending.others_ref,
+                                             None if pending.tuning is None
+                                             else slice_chains(pending.tuning, a, b), pending.adapt)
+                        for actor, (a, b) in zip(self._actors[pending.population], blocks)]
 
     def result(self, pending: "PendingAdvance") -> PopulationResult:
         """The chains after the submitted round, gathered in chain order (re-runs it after a fault)."""
@@ -420,19 +436,20 @@ class RayExecutor:
                             self._state_round[population])
                 self._reseed()
                 self._launch(pending)
-        positions, logdensity, acceptance, nans, grad_norm, seconds = zip(*blocks)
+        positions, logdensity, acceptance, nans, grad_norm, probability, tunings, seconds = zip(*blocks)
         result = PopulationResult(
             positions=np.concatenate(positions), logdensity=np.concatenate(logdensity),
             acceptance_rate=np.concatenate(acceptance), nan_count=np.concatenate(nans),
-            grad_norm=np.concatenate(grad_norm), compute_seconds=max(seconds))
+            grad_norm=np.concatenate(grad_norm), metropolis_probability=np.concatenate(probability),
+            tuning=concatenate_chains(tunings), compute_seconds=max(seconds))
         result.overhead_seconds = max(time.perf_counter() - pending.start - result.compute_seconds, 0.0)
         self._positions[population] = result.positions
         self._state_round[population] = round_index
         return result
 
     def advance(self, population: str, round_index: int, tau: float, stochastic: bool,
-                others: np.ndarray) -> PopulationResult:
-        return self.result(self.submit(population, round_index, tau, stochastic, others))
+                others: np.ndarray, tuning=None, adapt: bool = False) -> PopulationResult:
+        return self.result(self.submit(population, round_index, tau, stochastic, others, tuning, adapt))
 
     def _kill_actors(self) -> None:
         for actors in self._actors.values():

@@ -205,7 +205,7 @@ def make_drone_task(name: str, theta0: Any = "pretrained", **overrides) -> Task:
     return Task(
         name=name, theta_dim=net.size, phi_dim=cfg.phi_dim, failure_level=FAILURE_LEVEL,
         theta_blocks=theta_blocks, phi_blocks=blocks_from_sizes(phi_spec),
-        init_theta=lambda key, n: jnp.tile(theta0_j[None], (n, 1)),
+        init_theta=lambda key, n: jnp.tile(theta0_j[None], (n, 1)), theta_center=theta0_j,
         sample_phi=lambda key, n: sample_phi(cfg, key, n),
         theta_logprior=lambda th: priors.block_mean_gaussian_logpdf(th, theta0_j, net.layout, 1.0),
         phi_logprior=lambda ph: phi_logprior(cfg, ph),

@@ -112,7 +112,7 @@ def make_grasp_task(name: str, render: RenderConfig | None = None, theta0="pretr
     return Task(
         name=name, theta_dim=layout.size, phi_dim=4, failure_level=FAILURE_LEVEL,
         theta_blocks=theta_blocks, phi_blocks=blocks_from_sizes(list(PHI_BLOCKS)),
-        init_theta=lambda key, n: jnp.tile(theta0_j[None], (n, 1)),
+        init_theta=lambda key, n: jnp.tile(theta0_j[None], (n, 1)), theta_center=theta0_j,
         sample_phi=lambda key, n: priors.gaussian_sample(key, n, mean, std, 4),
         theta_logprior=lambda theta: priors.block_mean_gaussian_logpdf(theta, theta0_j, layout,
                                                                        1.0),

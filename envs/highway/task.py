@@ -269,7 +269,7 @@ def build_task(cfg: HighwayConfig, theta0: Any = "pretrained") -> Task:
     return Task(
         name=cfg.name, theta_dim=layout.size, phi_dim=phi_dim, failure_level=cfg.failure_level,
         theta_blocks=theta_blocks, phi_blocks=phi_blocks,
-        init_theta=lambda key, n: jnp.tile(theta0_j[None], (n, 1)),
+        init_theta=lambda key, n: jnp.tile(theta0_j[None], (n, 1)), theta_center=theta0_j,
         sample_phi=sample_phi,
         theta_logprior=lambda th: block_mean_gaussian_logpdf(th, theta0_j, layout, 1.0),
         phi_logprior=phi_logprior, cost=cost, simulate=simulate,

@@ -190,7 +190,7 @@ def make_intersection_task(name: str = TASK_NAME, *, render: RenderConfig | None
     return Task(
         name=name, theta_dim=net.size, phi_dim=nominal.shape[0], failure_level=FAILURE_LEVEL,
         theta_blocks=theta_blocks, phi_blocks=phi_blocks,
-        init_theta=lambda key, n: jnp.tile(theta0_j[None], (n, 1)),
+        init_theta=lambda key, n: jnp.tile(theta0_j[None], (n, 1)), theta_center=theta0_j,
         sample_phi=lambda key, n: priors.gaussian_sample(key, n, nominal, phi_std, nominal.shape[0]),
         theta_logprior=lambda theta: priors.block_mean_gaussian_logpdf(theta, theta0_j, net.layout,
                                                                        1.0),
