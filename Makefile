@@ -19,7 +19,7 @@ BUNDLE ?=
 POSES ?=
 
 .PHONY: setup test experiment sweep study study-report bench mlflow-ui clean help
-.PHONY: export robotarium-analyze pretrain render docs-images
+.PHONY: export robotarium-analyze pretrain render docs-images docs-config
 
 help:
 	@echo "make setup                      one virtual environment (.venv) with pinned dependencies"
@@ -37,6 +37,7 @@ help:
 	@echo "make pretrain TASK=highway CHECK=1  retrain into a temporary file and compare with the shipped one"
 	@echo "make render TASK=highway        renders/<task>-seed<S>.png: what the policy sees (SEED=0)"
 	@echo "make docs-images                docs/images/<task>.png of every vision task (seed 0), as the docs show them"
+	@echo "make docs-config                docs/configuration.md, generated from pipeline/config.py's dataclasses"
 	@echo "make bench                      benchmarks (power flow throughput, end-to-end run)"
 	@echo "make mlflow-ui                  the MLflow dashboard on http://127.0.0.1:$(MLFLOW_PORT)"
 
@@ -81,6 +82,9 @@ render: setup
 docs-images: setup
 	for t in $$($(PY) -c "from envs.registry import VISION_TASKS; print(*VISION_TASKS)"); do \
 		$(PY) -m pipeline render $$t --out docs/images/$$t.png || exit 1; done
+
+docs-config: setup
+	$(PY) -m pipeline.config_reference
 
 robotarium-analyze: setup
 	@test -n "$(BUNDLE)" -a -n "$(POSES)" || { echo "usage: make robotarium-analyze BUNDLE=<bundle folder> POSES=<poses .npy>"; exit 2; }
