@@ -32,7 +32,7 @@ def gaussian_sample(key, n: int, mean, std, dim: int):
 
 
 def block_mean_gaussian_logpdf(theta, theta0, layout, scale: float = 1.0):
-    """The vision policies' prior around theta0 (spec 1.9): mean over the layout's weight arrays
+    """The vision policies' prior around theta0: mean over the layout's weight arrays
     of the mean over entries of log N(theta - theta0; 0, scale^2) (a "block mean", so a 50k-weight
     network's prior does not swamp the cost term). layout: envs.policies.ParamLayout or sizes."""
     sizes = layout.sizes if hasattr(layout, "sizes") else tuple(layout)

@@ -1,5 +1,5 @@
 """Road pieces shared by the AV tasks (highway, highway_car, intersection): scenes, other cars,
-collision distance, rewards and the done rule (spec 3.4 / 3.5 / 6). API (all pure, batched where said):
+collision distance, rewards and the done rule (the paper's Sec. VI-B and VII-A). API (all pure, batched where said):
   waypoint_reference(init (n,4), waypoints (n,p,2), t) -> (n,4)   init with xy += interp(t)
   track_waypoints_rollout(car, gains (2,4)|(n,2,4), init (n,4), waypoints (n,p,2), horizon)
       -> (horizon + 1, n, 4) LQR-tracked states s_0 = init .. s_T, reference at t = k / (T - 1)

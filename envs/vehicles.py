@@ -1,6 +1,6 @@
 """Car models shared by the AV tasks: kinematic bicycle, discrete LQR, waypoint tracking.
 
-Why: highway, intersection and highway_car drive the same bicycle (spec 3.4/3.5/6); the other
+Why: highway, intersection and highway_car drive the same bicycle (the paper's Sec. VI-B and VII-A); the other
 cars track a linearly interpolated waypoint path with an LQR gain designed once, in numpy.
 State s = [x, y, yaw, v] (m, m, rad, m/s); action u = [acceleration m/s^2, steering rad].
 """

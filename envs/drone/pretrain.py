@@ -1,5 +1,5 @@
 """theta0 of the drone tasks: DAgger behaviour cloning from a privileged potential-field expert,
-domain randomised over the phi prior (spec 3.6 pretraining; a cheaper expert than gradient MPC).
+domain randomised over the phi prior (the paper's pretraining; a cheaper expert than gradient MPC).
 
 Why: the CNN must learn to fly to the pad around trees it only sees in its camera images; the
 expert knows tree positions, velocities and the wind. Labels are the expert's bounded actions.

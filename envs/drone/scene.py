@@ -1,5 +1,5 @@
 """The drone-landing world as a renderer Scene: ground, landing pad with a red H, wind sock,
-green trees and three walls (spec 3.6), plus the collision distance the reward uses.
+green trees and three walls, plus the collision distance the reward uses.
 
 Why: one home for the geometry shared by rendering, the reward and the pretraining expert.
 """
@@ -11,7 +11,7 @@ import jax.numpy as jnp
 from envs.render import Box, Cylinder, Plane, Scene, scene_distance
 from envs.smooth import softmin
 
-TREE_RADIUS = 0.5           # m (spec: cylinders r 0.5, height 2)
+TREE_RADIUS = 0.5           # m (cylinders of radius 0.5 m, 2 m tall)
 TREE_HEIGHT = 2.0
 WALL_Y = 4.0                # side walls' centre lines y = +-4, 30 x 0.5 x 1 m
 WALL_SIZE = (30.0, 0.5, 1.0)

@@ -1,4 +1,4 @@
-"""Drone landing tasks `drone_static` / `drone_dynamic` (spec 3.6) as `envs.task.Task`s.
+"""Drone landing tasks `drone_static` / `drone_dynamic` (the paper's Sec. VI-B) as `envs.task.Task`s.
 
 Why: the paper's vision-in-the-loop drone benchmark. A CNN policy sees 32x32 RGB-D from a camera
 on the drone (looking along its yaw) plus [x, y, z, cos yaw, sin yaw] and outputs
@@ -35,7 +35,7 @@ TASKS = {"drone_static": (5, 0), "drone_dynamic": (3, 2)}  # name: (trees, movin
 # 8 shadow steps, not 16: over open ground a shadow ray's step (its distance to the scene) grows
 # with its height, so it leaves the 2.05 m scene slab in about 6. Side by side, 8 steps took
 # 0.95x (drone_static) and 0.94x (drone_dynamic) of J's forward time with 16, and moved the RGB
-# by at most 0.20 along one trajectory (benchmarks/bench_drone_parts.py, docs/vision.md).
+# by at most 0.20 along one trajectory (benchmarks/bench_drone_parts.py).
 FAST_RENDER = RenderConfig(width=32, height=32, march_steps=48, shadow_steps=8, sharpness=100.0,
                            max_dist=50.0, scene_top=SCENE_TOP, hard_min_march=True,
                            hard_min_shadow=True)
@@ -143,7 +143,7 @@ def landing_cost(reward, final_state):
 
 
 def drone_network():
-    """The spec's DroneLandingPolicy: 83,619 parameters."""
+    """The research code's DroneLandingPolicy: 83,619 parameters."""
     return make_cnn_policy((32, 32, 4), [(32, 7, 1), (32, 7, 1), (1, 7, 1)], 5, [64] * 4, 2)
 
 

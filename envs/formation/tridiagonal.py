@@ -18,7 +18,7 @@ INVERSE_ITERATIONS = 2
 
 def _matvec(a, x):
     """a: (r, c, B), x: (c, B) -> (r, B). A sum of c slices: XLA:CPU reduces over a middle axis
-    about 40x slower than it adds slices (measured on (8, 8, 12020))."""
+    much more slowly than it adds slices (benchmarks/bench_fiedler.py times the whole lambda_2)."""
     return sum(a[:, j] * x[j] for j in range(a.shape[1]))
 
 

@@ -1,13 +1,13 @@
-"""Pretraining of the grasp U-Net (spec 3.7): supervised regression on rendered examples, MSE on
+"""Pretraining of the grasp U-Net: supervised regression on rendered examples, MSE on
 the affordance image plus (0.1 x) MSE on the two finger positions, Adam 1e-3, minibatch 32.
 
 Why: theta0 of grasp_box / grasp_mug. The reference trains 1600 examples each of mug, bowl and
-box for 1000 epochs on a GPU; with ~1/1000 of its gradient steps (~10 min per task on 2 shared
-cores) we deviate: each task trains on its own object only, on TRAIN_EXAMPLES = 800 draws from
-the phi prior itself (spec: wider, position N(0, 0.2^2), rotation N(pi/2, (pi/2)^2); on that set
+box for 1000 epochs on a GPU; to train on a laptop's CPU with ~1/1000 of its gradient steps this
+deviates: each task trains on its own object only, on TRAIN_EXAMPLES = 800 draws from the phi
+prior itself (the reference's set is wider: position N(0, 0.2^2), rotation N(pi/2, (pi/2)^2); on that set
 the mug's U-Net stayed at the mean-image level for 5 epochs, measured), for at most MAX_EPOCHS.
 The mask's output bias starts at logit(0.02) (most pixels' affordance is ~0): the box then needed
-~5x fewer epochs (measured). The finger loss is weighted 0.1 (spec: 1) so its ~0.08 m^2 does not
+~5x fewer epochs (measured). The finger loss is weighted 0.1 (the reference: 1) so its ~0.08 m^2 does not
 outweigh the ~0.005 affordance MSE in the shared encoder (no gain measured over 4 mug epochs).
 Training stops after the first epoch whose failure rate on VALIDATION_SIZE prior draws is <=
 TARGET_FAILURE (theta0 must leave room for repair); the reported failure rate is measured on
@@ -28,15 +28,15 @@ from envs.grasp.task import (KINDS, PHI_MEAN, PHI_STD, FAILURE_LEVEL, affordance
                               policy_network, predict)
 
 TRAIN_EXAMPLES = 800
-MAX_EPOCHS = 40            # measured: the box stops after epoch 2, the mug after epoch 27
+MAX_EPOCHS = 40            # a cap; the shipped weights' record in envs/weights/ says when each stopped
 BATCH = 32
-FINGER_WEIGHT = 0.1           # loss = MSE(affordance) + FINGER_WEIGHT MSE(fingers); spec: 1
+FINGER_WEIGHT = 0.1           # loss = MSE(affordance) + FINGER_WEIGHT MSE(fingers); the reference: 1
 LEARNING_RATE = 1e-3
 TARGET_FAILURE = 0.2
 VALIDATION_SIZE = 200
 TEST_SIZE = 256
 OUTPUT_PRIOR = 0.02           # initial sigmoid output (mean affordance is ~0.02)
-TRAIN_MEAN = PHI_MEAN         # spec: position N(0, 0.2^2), rotation N(pi/2, (pi/2)^2); see above
+TRAIN_MEAN = PHI_MEAN         # the reference's: position N(0, 0.2^2), rotation N(pi/2, (pi/2)^2); see above
 TRAIN_STD = PHI_STD
 
 

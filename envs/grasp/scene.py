@@ -1,9 +1,9 @@
-"""Grasping scenes (spec 3.7): a mug or a box on a table beside a distractor, seen in depth, and
+"""Grasping scenes (the grasp tasks): a mug or a box on a table beside a distractor, seen in depth, and
 the ground-truth grasp affordance at every pixel's hit point.
 
 Why: J compares the predicted affordance with this image, so both come from one trace of the
 scene built from phi = [object_x, object_y, rotation, distractor_y] (m, m, rad, m).
-Our choices (the spec gives only sizes): every solid rests on the table (z = -0.04); the mug's
+Our choices where only sizes are given: every solid rests on the table (z = -0.04); the mug's
 bottom is 0.05 thick; the handle is a 0.24 x 0.06 x 0.30 box (rounding 0.02) minus a 0.12 x 0.2
 x 0.18 hole, along the body's +x; boxes are rounded by 0.05. Grasp points (body frame, rotated
 by phi's angle about +z): mug = the whole handle (distance to its ring solid, 0 on it); box =
@@ -52,13 +52,13 @@ FINGERS = {"mug": ((0.45, 0.05, 0.21), (0.45, -0.05, 0.21)),
 # and J stays within 0.3 %; 19 of 4.1 M pixels move by over 1 mm (silhouette rays that pass within
 # the hit tolerance). Not the mug: the smooth union's 2 cm fillet where the handle meets the cup
 # turns rays that graze it into misses under the exact min (609 of 409,600 pixels over 1 mm on
-# 100 test samples, up to 1.3 m; docs/vision.md, Speed).
+# 100 test samples, up to 1.3 m; benchmarks/bench_march_union.py).
 HARD_MIN_MARCH = {"box": True, "mug": False}
 # Which rays march on when (trace.march). The box: after 16 steps the rays still moving, 256 at
 # a time. The mug, whose smooth march costs more per step: compactions after 8, 16 and 40 steps
 # (512, 128, 64 at a time), and rays whose last step was at most 1e-5 m (converging hits) stop
 # there. Its render in 0.69x the time; on 100 test samples no depth moves by 1 mm (at most
-# 7.7e-5 m, 20 of 409,600 pixels over 1e-6 m; benchmarks/bench_march_schedule.py, docs/vision.md).
+# 7.7e-5 m, 20 of 409,600 pixels over 1e-6 m; benchmarks/bench_march_schedule.py).
 # The box's render took 1.19x with the mug's schedule, so it keeps its one compaction.
 MARCH_SCHEDULE = {
     "box": dict(march_compact_after=16, march_chunk=256),
@@ -68,7 +68,7 @@ MARCH_SCHEDULE = {
 
 
 def render_config(kind: str, **overrides) -> RenderConfig:
-    """The `kind` scene's render: 64 x 64, 100 march steps, max 20 m, sharpness 50 (spec 3.7);
+    """The `kind` scene's render: 64 x 64, 100 march steps, max 20 m, sharpness 50;
     no shadows (depth only); the march compacted as MARCH_SCHEDULE says (the render in about
     half the time; the box's is the same 100-step march, the mug's stops converged hits a few
     steps early, within 1e-4 m). A shorter `march_steps` keeps the compactions that come before

@@ -1,4 +1,4 @@
-"""Grasp tasks (spec 3.7) as `envs.task.Task`s: a U-Net predicts the grasp affordance of a mug or
+"""Grasp tasks (the paper's Sec. VI-B) as `envs.task.Task`s: a U-Net predicts the grasp affordance of a mug or
 a box from one depth image; J = mean over pixels of (true - predicted affordance)^2, J* = 0.003.
 
 Why: the paper's 4-d failure space (object x, y, rotation, distractor y) against a 266,247-weight

@@ -4,7 +4,7 @@ Why: theta is a flat vector in a ParamLayout (envs.policies); `car_policy_action
 function of (theta, depth, ego state, progress) with simple ops, so an ONNX graph of the real
 1/10-scale car's controller can be built from theta and `car_policy_layout()` alone.
 
-highway_car policy (spec 6), units m, rad, s, m/s; all numbers below are exported by
+highway_car policy (the paper's Sec. VII-A car), units m, rad, s, m/s; all numbers below are exported by
 car_policy_layout():
   inputs   depth (12, 16) metres along the camera axis, row 0 = image top (a 16 wide x 12 high
            depth camera, 90 deg horizontal fov); a missing pixel (<= 0, NaN or inf, e.g. no
@@ -59,7 +59,7 @@ def highway_action(net: Network, theta: Array, image: Array, speed: Array) -> Ar
 CAR_DEPTH_SHAPE = (12, 16)            # (rows, columns)
 CAR_PLAN_POINTS = 6
 CAR_BASE_PLAN = ((0.0, 0.0), (2.0, 0.3), (4.0, 0.6), (6.0, 0.6), (8.0, 0.0), (12.0, 0.0))
-EGO_INIT = (-5.5, -0.5, 0.0, 1.5)     # x, y, yaw, v of the ego car's start (spec 6)
+EGO_INIT = (-5.5, -0.5, 0.0, 1.5)     # x, y, yaw, v of the ego car's start
 CAR_AXLE = 0.28
 CAR_BICYCLE = Bicycle(axle_length=CAR_AXLE)
 HORIZON_S = 5.9                        # progress t = time / 5.9 s (T = 60 steps of 0.1 s)
@@ -112,7 +112,7 @@ def brake_weights() -> np.ndarray:
 
 
 def car_base_theta(key) -> Array:
-    """The spec's base plan with a freshly initialised MLP (the start of gradient training)."""
+    """The base plan with a freshly initialised MLP (the start of gradient training)."""
     mlp = car_mlp()
     return jnp.concatenate([jnp.asarray(CAR_BASE_PLAN, jnp.float32).reshape(-1), mlp.init(key)])
 

@@ -58,7 +58,7 @@ def pretrain_car(key, quick: bool = False, steps: int = 100, batch: int = 1,
     """GD through the closed loop (train_gd.py: Adam 1e-3, 100 steps against the nominal other
     cars); nominal=False trains on `batch` fresh prior phi samples per step instead. A measured
     alternative (150 steps, batch 8 prior samples, plan lr 1e-2) reached 0.5 % failures (1 / 200):
-    too robust a theta0 to leave room for repair, so the spec's nominal-only recipe is the default."""
+    too robust a theta0 to leave room for repair, so the research code's nominal-only recipe is the default."""
     overrides = quick_car_overrides() if quick else {}
     k_init, k_train, k_test = jax.random.split(key, 3)
     theta = pol.car_base_theta(k_init)

@@ -1,4 +1,4 @@
-"""AV highway tasks (spec 3.4, 6): the ego overtakes two LQR-driven cars seen through its camera.
+"""AV highway tasks (the paper's Sec. VI-B and VII-A): the ego overtakes two LQR-driven cars seen through its camera.
 
 Why: RADIUM's vision benchmark; theta = the driving policy (CNN on 32x32 RGB-D for `highway`,
 a plan + depth MLP for the 1/10-scale `highway_car`), phi = the other cars' waypoints (m,
@@ -34,7 +34,7 @@ class HighwayConfig:
     ego_init: tuple
     others_init: tuple                 # ((x, y, yaw, v), ...)
     nominal_waypoints: tuple           # ((dx, dy), ...) per car, relative to its initial state
-    prior_std: float                   # per-coordinate std (sqrt of the spec's variance)
+    prior_std: float                   # per-coordinate std (sqrt of the prior's variance)
     lqr_speed: float
     horizon: int
     penalty: float                     # P_c

@@ -1,6 +1,6 @@
 """theta0 of the intersection task: behaviour cloning + DAgger from a privileged sampling-MPC expert.
 
-Why: the paper's initial policy is BC from a sampling MPC that knows the crossing cars (spec 3.5).
+Why: the paper's initial policy is BC from a sampling MPC that knows the crossing cars (paper Sec. VI-B).
 Our expert knows their exact future (they ignore the ego), scores 125 three-phase acceleration
 plans over 4 s (progress + collision penalty on rectangle gaps) and keeps the lane with a P-law.
 """

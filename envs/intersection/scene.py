@@ -1,6 +1,6 @@
 """The uncontrolled crossing's static geometry (8 walls) and where the ego's camera sits.
 
-Why: spec 3.5 — four L-shaped corner blocks of 15 x 1 x 3 / 1 x 15 x 3 rounded boxes (rounding
+Why: the crossing's walls are four L-shaped corner blocks of 15 x 1 x 3 / 1 x 15 x 3 rounded boxes (rounding
 0.3) with inner faces at |x| = 7.5 and |y| = 7.5 (a 15 m wide crossing), reaching to +-22.5.
 """
 
@@ -15,7 +15,7 @@ ROAD_HALF_WIDTH = 7.5     # m, inner faces of the corner blocks
 BLOCK_REACH = 22.5        # m, outer end of each wall
 WALL_LENGTH, WALL_THICKNESS, WALL_HEIGHT = 15.0, 1.0, 3.0
 WALL_ROUNDING = 0.3
-# Our choice (the spec gives no z): walls stand on the ground (centre z = 1.5, top at 3 m), so the
+# Our choice (no height is given): walls stand on the ground (centre z = 1.5, top at 3 m), so the
 # collision points at 0.75 x car height (1.61 m) lie inside their height.
 WALL_CENTER_Z = 0.5 * WALL_HEIGHT
 WALL_COLOR = (0.55, 0.55, 0.6)

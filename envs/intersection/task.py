@@ -1,4 +1,4 @@
-"""AV intersection (spec 3.5) as an `envs.task.Task`: a camera-driven ego crosses past 3 cars.
+"""AV intersection (the paper's Sec. VI-B) as an `envs.task.Task`: a camera-driven ego crosses past 3 cars.
 
 Why: the paper's vision benchmark with the longest horizon. theta = the CNN driving policy's
 weights (RGB-D 32x32 + speed -> [a, delta]); phi = the 3 crossing cars' waypoint offsets (m).
@@ -27,7 +27,7 @@ from envs.weights import resolve_theta0
 
 Array = jax.Array
 TASK_NAME = "intersection"
-FAILURE_LEVEL = 11.0                                     # J* (spec 3.5)
+FAILURE_LEVEL = 11.0                                     # J*
 EGO_INIT = (-20.0, -3.75, 0.0, 3.0)                      # [x, y, yaw, v], drives +x
 OTHER_INIT = ((-3.75, 10.0, -0.5 * np.pi, 4.5),          # southbound
               (-3.75, 20.0, -0.5 * np.pi, 4.5),          # southbound
@@ -44,7 +44,7 @@ FAST_RENDER = RenderConfig(width=32, height=32, march_steps=48, shadow_steps=16,
 
 @dataclasses.dataclass(frozen=True)
 class Crossing:
-    """Static constants of the task (spec 3.5); override fields for cheap tests."""
+    """Static constants of the task; override fields for cheap tests."""
     horizon: int = 100
     collision_penalty: float = 10.0       # P_c of the eval reward
     collision_sharpness: float = 5.0      # sigmoid(-5 d)
@@ -56,7 +56,7 @@ class Crossing:
     goal: tuple = (20.0, 0.0)             # done when |xy - goal| > 60
     goal_radius: float = 60.0
     lqr_speed: float = 4.5
-    lqr_steer_gain: float = 2.0 * 0.1 / 1.0   # the reference's B[yaw, delta] entry (spec 3.5)
+    lqr_steer_gain: float = 2.0 * 0.1 / 1.0   # the reference's B[yaw, delta] entry
     noise_scale: float = 0.5              # prior covariance of each waypoint (tro5 repair runs)
     car: Bicycle = Bicycle(min_speed=0.1, max_speed=20.0)
 
@@ -196,7 +196,7 @@ def make_intersection_task(name: str = TASK_NAME, *, render: RenderConfig | None
                                                                        1.0),
         phi_logprior=phi_logprior, cost=cost, simulate=simulate,
         # the test-set batches share one policy's weights: 0.87x the flat batch; the samplers' grids
-        # were slower per policy (1.17x, 1.50x) and keep the flat batch (bench_cost_grid.py, docs/vision.md)
+        # were slower per policy (1.17x, 1.50x) and keep the flat batch (benchmarks/bench_cost_grid.py)
         policy_batch=shared_policy_batch(cost),
         description=("AV intersection: a CNN policy (RGB-D 32x32 + speed -> [a, delta]) drives "
                      "the ego across an uncontrolled crossing past 3 cars whose LQR-tracked "

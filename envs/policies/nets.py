@@ -1,6 +1,6 @@
 """CNN driving / drone policies, MLPs and a U-Net affordance predictor over flat parameters.
 
-Why: the vision tasks' policies (spec 3.4-3.7) in one place. A `Network` is a static layout plus
+Why: the vision tasks' policies (the paper's Sec. VI-B) in one place. A `Network` is a static layout plus
 pure `init(key) -> flat` and `apply(flat, *inputs)` for ONE example (images HWC); vmap to batch.
 Sizes reproduce the reference's: driving actor 53,123, drone 83,619, affordance U-Net 266,247.
 """
@@ -49,7 +49,7 @@ def conv2d(x: Array, w: Array, b: Array, stride: int = 1, weight_grad: str = "pa
 # "patches_t_g": patches^T @ g, which XLA:CPU runs as one dot over both arrays' first axis;
 # "g_t_patches": (g^T @ patches)^T, the product kept as it is written by an optimization barrier
 # (XLA would fold the transpose back into the first form). The U-Net's encoders run the second:
-# it is the faster there (docs/vision.md, benchmarks/bench_weight_grad.py).
+# it is the faster there (benchmarks/bench_weight_grad.py).
 WEIGHT_GRADS = ("patches_t_g", "g_t_patches")
 
 
@@ -71,7 +71,7 @@ def _patches(x: Array, k: int, stride: int, ho: int, wo: int) -> Array:
     """The floats of _sliced_patches as one gather, for the weight gradients' patch matrices.
 
     Why: XLA:CPU runs the k*k slices as k*k separate copies; the U-Net's value_and_grad alone
-    ran 0.86-0.98x this way, bit for bit the same (benchmarks/bench_patches.py, docs/vision.md)."""
+    ran 0.86-0.98x this way, bit for bit the same (benchmarks/bench_patches.py)."""
     h, wd, c = x.shape
     rows = np.arange(ho)[:, None, None, None] * stride + np.arange(k)[None, None, :, None]
     cols = np.arange(wo)[None, :, None, None] * stride + np.arange(k)[None, None, None, :]
@@ -114,8 +114,7 @@ def _patch_cotangents_to_image(patch_ct: Array, x_shape: tuple, k: int, stride: 
 
     Why: JAX's own transpose pads each of the k*k slices to the full image and adds them up; added
     into place one output phase at a time (1/stride^2 of the pixels each), the floats are the same,
-    summed in the same order (the last tap first, as reverse mode adds them), and for the grasp
-    U-Net's encoders the rollout's value_and_grad ran 0.97-0.99x (docs/vision.md)."""
+    summed in the same order (the last tap first, as reverse mode adds them), with fewer copies."""
     h, wd, c = x_shape
     placed = _place_taps(patch_ct.reshape(ho, wo, k, k, c), stride, last_tap_first=True)
     return jnp.pad(placed, ((0, h - placed.shape[0]), (0, wd - placed.shape[1]), (0, 0)))
@@ -145,8 +144,8 @@ def _conv_transpose_by_matmul(x: Array, w: Array, stride: int) -> Array:
     blocks are then added into place one output phase at a time: out[s a + r] = sum_q Y[a - q, s q + r].
 
     Why: XLA:CPU runs a transposed convolution over the stride-dilated input, mostly on zeros; for
-    the U-Net's 3 x 3 -> 11 x 11 and 29 x 29 -> 63 x 63 layers this is 0.30x and 0.58x the time
-    (one core, docs/vision.md). It is slower than XLA's for the 12 x 12 x 64 -> 29 x 29 layer."""
+    the U-Net's 3 x 3 -> 11 x 11 and 29 x 29 -> 63 x 63 layers one matmul is the faster, for the
+    12 x 12 x 64 -> 29 x 29 layer XLA's (benchmarks/bench_unet_impls.py)."""
     k, cin, cout = w.shape[0], w.shape[2], w.shape[3]
     h, wd = x.shape[0], x.shape[1]
     taps = jnp.transpose(w[::-1, ::-1], (2, 0, 1, 3)).reshape(cin, k * k * cout)  # y[s i + d] += x[i] w[k-1-d]
@@ -187,9 +186,8 @@ def _check_transpose_forward(field: str, forward: str) -> None:
 def _conv_transpose_valid(x: Array, w: Array, stride: int, forward: str) -> Array:
     """A transposed convolution forward (XLA's or one matmul); its reverse pass by hand (a conv and a matmul).
 
-    Why: XLA:CPU differentiates a transposed convolution through slow dilated convolutions. The
-    U-Net's 11 x 11 x 64 -> 29 x 29 x 32 decoder took 14-19 ms for its gradient that way and 8 ms
-    this way (one loaded machine); the grasp tasks' value_and_grad runs 0.54-0.56x (docs/vision.md)."""
+    Why: XLA:CPU differentiates a transposed convolution through slow dilated convolutions; a
+    convolution and a matmul do the same reverse pass without the stride's zeros."""
     return _TRANSPOSE_FORWARDS[forward](x, w, stride)
 
 
@@ -300,12 +298,13 @@ def make_cnn_policy(image_shape: tuple[int, int, int], convs: Sequence[tuple[int
                     "activation": activation})
 
 
-# The U-Net decoders' forward passes (conv_transpose2d's `forward`), the faster on this CPU at the grasp
-# tasks' 64 x 64 shapes, one core, alone and in the samplers' batches (2026-12-22, docs/vision.md):
-# one matmul for the 3 x 3 -> 11 x 11 and 29 x 29 -> 63 x 63 layers, XLA's for the 12 x 12 one.
+# The U-Net decoders' forward passes (conv_transpose2d's `forward`), the faster at the grasp tasks'
+# 64 x 64 shapes, alone and in the samplers' batches (benchmarks/bench_unet_impls.py): one matmul
+# for the 3 x 3 -> 11 x 11 and 29 x 29 -> 63 x 63 layers, XLA's for the 12 x 12 one.
+# UNET_LAYER_IMPLS_BEFORE_2026_12_22: the former choice (XLA's everywhere), kept for that benchmark.
 UNET_LAYER_IMPLS = {"dec0": "matmul", "dec1": "xla", "dec2": "matmul"}
 UNET_LAYER_IMPLS_BEFORE_2026_12_22 = {"dec0": "xla", "dec1": "xla", "dec2": "xla"}
-# The U-Net encoders' weight gradients (conv2d's `weight_grad`; "patches_t_g" before 2026-12-24).
+# The U-Net encoders' weight gradients (conv2d's `weight_grad`; benchmarks/bench_weight_grad.py).
 UNET_ENCODER_WEIGHT_GRAD = "g_t_patches"
 
 
@@ -314,7 +313,7 @@ def make_unet(image_shape: tuple[int, int, int] = (64, 64, 1), channels: int = 3
               head_widths: Sequence[int] = (32, 32), head_out: int = 6,
               layer_impls: dict[str, str] | None = None,
               encoder_weight_grad: str = UNET_ENCODER_WEIGHT_GRAD) -> Network:
-    """U-Net affordance predictor (spec 3.7): 3 strided convs, 3 transposed convs with skip
+    """U-Net affordance predictor (the grasp tasks, paper Sec. VI-B): 3 strided convs, 3 transposed convs with skip
     concatenations, a sigmoid mask, and an MLP head on the bottleneck (e.g. two 3-D finger
     positions). apply(flat, image (H, W, C)) -> (mask (H, W), head (head_out,)). 266,247 params.
     layer_impls: how each decoder runs (UNET_LAYER_IMPLS by default); encoder_weight_grad: how the

@@ -1,7 +1,7 @@
 """RenderConfig: resolution, step budgets, sharpness and bounds of the sphere tracer (static).
 
-Why: tasks trade image quality for speed (paper: 200 march steps, 40 shadow steps; the prototype
-measured 48 steps with an analytic ground and a sky slab within 1 cm for 99 % of pixels).
+Why: tasks trade image quality for speed (the paper's renders: 200 march steps, 40 shadow steps;
+with an analytic ground and a sky slab far fewer steps reach the same hits, see docs/render.md).
 """
 
 from __future__ import annotations

@@ -142,7 +142,7 @@ def refine_hit(dist: DistanceFn, dist_const: DistanceFn, origin, dirs: Vec3, t0:
     `dist` depends on the differentiated parameters, `dist_const` is the same function on
     stop_gradient'ed ones; t0 carries no gradient.  Hence dt*/dθ = -(df/dθ) / (grad f . d): the
     implicit-function gradient, exact at a converged hit (grad f . d by a central difference of
-    step `eps` along the ray: error O(eps^2); a jvp compiles 3x slower).  grad f . d is capped at
+    step `eps` along the ray: error O(eps^2); a jvp compiles slower).  grad f . d is capped at
     -grazing_cos so grazing rays get a finite (there: smaller than exact) gradient."""
     const = jax.lax.stop_gradient
     t0 = const(t0)
@@ -225,9 +225,8 @@ _isolated.defvjp(_isolated_fwd, _isolated_bwd)
 def isolated(fn: Callable, *args):
     """fn(*args) inside an always-taken lax.cond: a computation boundary XLA does not fuse across.
 
-    Why: XLA's CPU fusion otherwise copies a whole-scene distance chain into every consumer (7x
-    longer compiles) and fuses multi-output loop bodies badly (the prototype: shadow loop 3.5x
-    slower).  The predicate is data-dependent (x == x) so it is not folded away; fn is traced
+    Why: XLA's CPU fusion otherwise copies a whole-scene distance chain into every consumer
+    (much longer compiles) and fuses multi-output loop bodies into slow loops.  The predicate is data-dependent (x == x) so it is not folded away; fn is traced
     once and only the taken branch holds it (the other returns NaNs, for a NaN probe element,
     whose fn value is NaN in the renderer's uses anyway): one copy of fn in the HLO, not two.
 
