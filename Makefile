@@ -10,7 +10,7 @@ EXECUTOR ?=
 ARGS ?=
 RESUME ?=
 METHODS ?= r1,r0,gd_a,gd_r,l2c
-PROFILE ?= laptop
+PROFILE ?=
 STUDY ?=
 SEEDS ?= 0,1,2,3
 MLFLOW_PORT ?= 5000
@@ -26,9 +26,10 @@ help:
 	@echo "make test                       the whole test suite"
 	@echo "make experiment TASK=power57    run RADIUM (METHOD=r1|r0|gd_a|gd_r|l2c SEED=0 EXECUTOR=ray|local ARGS='rounds=5')"
 	@echo "make experiment TASK=power57 RESUME=<run_id>   continue an interrupted run from its last round"
+	@echo "make experiment TASK=grasp_box PROFILE=paper   the research code's settings (conf/study.yaml profiles)"
 	@echo "make sweep TASK=power14 METHODS=r1,r0,gd_a,gd_r,l2c SEEDS=0,1,2,3   the method x seed grid on Ray"
 	@echo "make sweep TASK=power14 RESUME=<sweep_id>   continue an interrupted sweep"
-	@echo "make study PROFILE=laptop       the comparison study (conf/study.yaml: PROFILE=paper|laptop|smoke) + docs/results.md"
+	@echo "make study PROFILE=laptop       the comparison study (conf/study.yaml: PROFILE=default|paper|laptop|smoke, or paper,laptop) + docs/results.md"
 	@echo "make study PROFILE=laptop STUDY=<id>   go on with an interrupted study (its missing tasks)"
 	@echo "make study-report STUDY=<id>    rebuild a study's figures and tables from MLflow"
 	@echo "make export RUN=<run_id>        the hardware bundle bundles/<task>/<run_id>/ of a finished run"
@@ -57,13 +58,13 @@ experiment: setup
 	$(PY) -m pipeline experiment $(TASK) \
 		$(if $(RESUME),--resume $(RESUME)) \
 		$(if $(METHOD),--method $(METHOD)) $(if $(SEED),--seed $(SEED)) \
-		$(if $(EXECUTOR),--executor $(EXECUTOR)) $(ARGS)
+		$(if $(EXECUTOR),--executor $(EXECUTOR)) $(if $(PROFILE),--profile $(PROFILE)) $(ARGS)
 
 sweep: setup
 	$(PY) -m pipeline sweep $(TASK) $(if $(RESUME),--resume $(RESUME),--methods $(METHODS) --seeds $(SEEDS) $(ARGS))
 
 study: setup
-	$(PY) -m pipeline study --profile $(PROFILE) $(if $(TASKS),--tasks $(TASKS)) \
+	$(PY) -m pipeline study --profile $(or $(PROFILE),laptop) $(if $(TASKS),--tasks $(TASKS)) \
 		$(if $(STUDY),--continue $(STUDY)) $(ARGS)
 
 study-report: setup

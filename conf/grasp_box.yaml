@@ -1,49 +1,14 @@
-# Grasp (box, vision): a U-Net (depth 64x64 -> sigmoid affordance mask + 6-d finger head, 266,247
-# weights) must predict the ground-truth grasp affordance of a box beside a distractor box; phi =
-# [object x, object y, rotation, distractor y] (4 dims, Gaussian prior), J = per-pixel MSE
-# (envs/grasp). J* = 0.003 is the task's failure_level.
-# Source: research repair script simple_grasping/run_repair_experiments.sh (spec 2): 5 chains,
-# step 1e-3 (theta) / 1e-3 (phi), gradient clip 1.0 (default), no quenching (quench_dps_only:
-# engine default true), L = 10 for MALA / RMH with L_dp = L_ep = L (spec 1.4). Rounds x steps:
-# 5 x 10 from the published figure's project (grasping_0.003-predict-repair-5x10; the run
-# script has 5 x 5). Tempering: the research grasp schedule is 1 - exp(-40 (t + 0.1)), on by
-# default (spec 1.8); our loop has no offset, so alpha = 40 alone (tau >= 0.9997 from round 1).
-# Cost: one rollout (render + U-Net) is ~0.01-0.015 s forward / ~0.06 s with its gradient on
-# this 2-core machine under load (jit, after a 4-9 s / 23-30 s compile); a round costs
-# 2 x 5 chains x 10 steps gradient rollouts (~6 s); a 1000-sample test evaluation costs 1000
-# forward rollouts (~15 s), so test_every 1 is affordable (5 evaluations).
-# Override: `make experiment TASK=grasp_box ARGS="rounds=2 evaluation.test_set_size=50"`.
-# With these (the research) settings the repair wrecks the U-Net: 15 % -> 100 % failures. The AV
-# tasks' scaling repairs it: ARGS="repair.potential_scale=266247 repair.step_size=2e-5" (L x #theta,
-# L = 1) gave 14.5 % -> 7.0 % (seed 0) and 15.3 % -> 8.6 % (seed 1) with the theta0 of 2026-12-23
-# (the file before: 15.3 % -> 7.2 % and 15.6 % -> 9.2 %); docs/vision.md, grasp repair.
+# Grasp (vision): a U-Net (depth 64x64 -> affordance mask, 266,247 weights) predicts where to
+# grasp a box beside a distractor; phi = poses (4 dims); J = per-pixel MSE, J* = 0.003.
+# Only what differs from pipeline/config.py's defaults (docs/configuration.md); the research
+# code's settings are the study's paper profile (conf/study.yaml, `--profile paper`).
 task: grasp_box
-method: r1            # r1 | r0 | gd_a | gd_r | l2c (| ula)
-seed: 0
-executor: ray         # ray (chains in Ray actors, see ray:) | local (all chains in this process)
-rounds: 5             # N
-steps_per_round: 10   # K
-chains: 5             # n, per population
-quench_rounds: 0      # n_q (research grasp script: no quenching)
-quench_dps_only: true # engine default (the grasp script passes nothing)
-tempering_alpha: 40.0 # tau_i = 1 - exp(-alpha i / N) (research: 1 - exp(-40 (i / N + 0.1)))
-repair:               # theta: the U-Net's weights
-  step_size: 1.0e-3
-  grad_clip: 1.0
-  potential_scale: 10.0      # L_dp = L = 10
-  prior_weight: 1.0          # w on the block-mean prior around theta0: research dp_logprior_scale = w^-1/2 = 1
-predict:              # phi: object x, y (m), rotation (rad), distractor y (m)
-  step_size: 1.0e-3
-  grad_clip: 1.0
-  potential_scale: 10.0      # L_ep = L = 10
+rounds: 5
+chains: 5
+tempering_alpha: 40.0
+repair:
+  potential_scale: 266247.0
+predict:
+  potential_scale: 10.0
 l2c:
-  perturbation_stddev: 0.05  # spec 1.6: drone, grasp
-  baseline_update_rate: 0.5
-evaluation:
-  test_set_size: 1000
-  test_every: 1
-ray:                  # executor=ray only
-  address: null       # null: $RAY_ADDRESS if set, else start a local Ray on this machine's cores
-  chains_per_actor: auto  # n chains per actor (1: one actor per chain), or auto: min(chains, CPUs) actors per population
-  max_restarts: 3     # actor deaths survived (restart, re-seed from the last round, run it again)
-  pin_cpus: false     # bind actor k of each population to core k (auto: only on a local Ray this run starts)
+  perturbation_stddev: 0.05

@@ -1,15 +1,34 @@
 # The comparison study (`make study`): every non-vision task x method x seed, then its figures
 # and tables (docs/results.md). A profile lists per-task overrides of conf/<task>.yaml; every
 # method of a task gets the same overrides, so sample budgets stay equal across methods.
+# Profiles combine left to right: `--profile paper,laptop` is the research settings at the laptop
+# budget. `make experiment TASK=... PROFILE=paper` runs one experiment with a profile.
 tasks: [power14, power57, search6v10, search12v20, formation5, formation10]
 methods: [r1, r0, gd_a, gd_r, l2c]
 seeds: [0, 1, 2, 3]
 profiles:
-  # conf/<task>.yaml as it is: the paper's hyperparameters (search: the research run script's
-  # 100 rounds). Measured cost on a 2-core laptop: docs/results.md ("What the full study costs").
-  paper: {}
+  # conf/<task>.yaml as it is: the recommended settings (step sizes adapted in warm-up, a block
+  # preconditioner, the Gaussian prior around a trained policy) at the paper's budgets.
+  default: {}
+  # The research code's settings: its fixed step sizes, no preconditioner, gradient clips of the
+  # vision scripts, the block-mean prior around theta0 and its potential scales.
+  paper:
+    power14: [repair.step_size=1e-06, repair.preconditioner=none, predict.step_size=0.01, predict.preconditioner=none]
+    power57: [repair.step_size=1e-06, repair.preconditioner=none, predict.step_size=0.0001, predict.preconditioner=none]
+    search3v5: [repair.step_size=0.001, repair.preconditioner=none, predict.step_size=0.001, predict.preconditioner=none]
+    search6v10: [repair.step_size=0.001, repair.preconditioner=none, predict.step_size=0.001, predict.preconditioner=none]
+    search12v20: [repair.step_size=0.001, repair.preconditioner=none, predict.step_size=0.001, predict.preconditioner=none]
+    formation5: [repair.step_size=1e-05, repair.preconditioner=none, predict.step_size=1e-05, predict.preconditioner=none]
+    formation10: [repair.step_size=0.0001, repair.preconditioner=none, predict.step_size=0.0001, predict.preconditioner=none]
+    highway: [repair.step_size=2e-05, repair.preconditioner=none, repair.grad_clip=1, predict.step_size=0.01, predict.preconditioner=none, predict.grad_clip=1, theta_prior.kind=task]
+    highway_car: [repair.step_size=0.001, repair.preconditioner=none, repair.grad_clip=1, predict.step_size=0.001, predict.preconditioner=none, predict.grad_clip=1, repair.potential_scale=10, theta_prior.kind=task]
+    intersection: [repair.step_size=1e-06, repair.preconditioner=none, repair.grad_clip=1, predict.step_size=0.01, predict.preconditioner=none, predict.grad_clip=1, theta_prior.kind=task]
+    drone_static: [repair.step_size=0.0002, repair.preconditioner=none, repair.grad_clip=1, predict.step_size=0.01, predict.preconditioner=none, predict.grad_clip=1, repair.potential_scale=10, theta_prior.kind=task]
+    drone_dynamic: [repair.step_size=0.0002, repair.preconditioner=none, repair.grad_clip=1, predict.step_size=0.01, predict.preconditioner=none, predict.grad_clip=1, repair.potential_scale=10, theta_prior.kind=task]
+    grasp_box: [repair.step_size=0.001, repair.preconditioner=none, repair.grad_clip=1, predict.step_size=0.001, predict.preconditioner=none, predict.grad_clip=1, repair.potential_scale=10, theta_prior.kind=task]
+    grasp_mug: [repair.step_size=0.001, repair.preconditioner=none, repair.grad_clip=1, predict.step_size=0.001, predict.preconditioner=none, predict.grad_clip=1, repair.potential_scale=10, theta_prior.kind=task]
   # Fits a 2-core laptop in a couple of hours: power as is; search with the paper table's 50
-  # rounds (the run script's 100 are the paper profile) and fewer steps per round; formation
+  # rounds (the run script's 100 are the paper budget) and fewer steps per round; formation
   # with fewer rounds and steps; quench rounds scaled with the rounds; where a round is
   # expensive, the test set is evaluated every 5th round (and always on the last).
   laptop:

@@ -51,6 +51,8 @@ def build_parser() -> argparse.ArgumentParser:
     exp.add_argument("--seed", type=int, help="random seed (default from the config)")
     exp.add_argument("--executor", choices=EXECUTOR_NAMES, help="where chains run")
     exp.add_argument("--config", help="a YAML file instead of conf/<task>.yaml")
+    exp.add_argument("--profile", help="apply a profile of conf/study.yaml first (paper: the "
+                                       "research code's settings; several joined by commas)")
     exp.add_argument("--no-tracking", action="store_true", help="do not log to MLflow")
     exp.add_argument("--no-progress", action="store_true", help="no per-round progress display")
     exp.add_argument("--print-config", action="store_true",
@@ -72,8 +74,9 @@ def build_parser() -> argparse.ArgumentParser:
                             "and overrides: finished cells are kept, the others continue")
     study = sub.add_parser("study", help="the comparison study of conf/study.yaml: a sweep per "
                                           "task, then figures and tables (docs/results.md)")
-    study.add_argument("--profile", default="paper",
-                       help="override profile in conf/study.yaml (paper, laptop, smoke)")
+    study.add_argument("--profile", default="default",
+                       help="override profile in conf/study.yaml (default, paper, laptop, smoke; "
+                            "several joined by commas, e.g. paper,laptop)")
     study.add_argument("--tasks", help="comma-separated tasks (default: the file's)")
     study.add_argument("--methods", help="comma-separated methods (default: the file's)")
     study.add_argument("--seeds", help="comma-separated seeds (default: the file's)")
@@ -372,8 +375,10 @@ def _main(argv: list[str] | None) -> int:
     from pipeline.interrupts import Interrupted
 
     if args.resume:
-        if args.method is not None or args.seed is not None or args.config is not None:
-            parser.error("--resume continues a run with its own config: no --method, --seed or --config")
+        if (args.method is not None or args.seed is not None or args.config is not None
+                or args.profile is not None):
+            parser.error("--resume continues a run with its own config: no --method, --seed, "
+                         "--config or --profile")
         if args.print_config:  # it would start the run instead
             parser.error("--print-config shows a new run's config; a resumed run's own is in "
                          "runs/<task>/<run_id>/checkpoint.npz (and its MLflow params)")
@@ -390,6 +395,10 @@ def _main(argv: list[str] | None) -> int:
         export = result.summary["config"].get("output", {}).get("export_bundle", True)
         return _export_finished_run(result.run_dir, result.summary) if export else 0
     try:
+        if args.profile is not None:  # the profile first, so the command line's overrides win
+            from pipeline.study import profile_overrides
+
+            overrides = [*profile_overrides(args.profile).get(args.task, ()), *overrides]
         config = load_config(args.task, overrides, path=args.config)
     except ConfigError as err:
         print(f"error: {err}", file=sys.stderr)

@@ -202,7 +202,7 @@ class ExperimentConfig:
     task: str
     method: str = "r1"
     seed: int = 0
-    executor: str = "local"
+    executor: str = "ray"
     rounds: int = 50  # N
     steps_per_round: int = 10  # K
     chains: int = 10  # n per population

@@ -44,7 +44,31 @@ def _string_list(name: str, value: Any) -> list[str]:
     return value
 
 
-def load_study_plan(profile: str = "paper", tasks: Sequence[str] | None = None,
+def profile_overrides(profile: str, path: Path = STUDY_FILE) -> dict[str, tuple[str, ...]]:
+    """Per-task overrides of `profile`: one name in conf/study.yaml, or several joined by commas
+    ("paper,laptop": the research settings at the laptop budget), applied left to right."""
+    from envs import task_names
+
+    data = yaml.safe_load(Path(path).read_text()) or {}
+    profiles = data.get("profiles") or {}
+    names = [name.strip() for name in str(profile).split(",")]
+    known = task_names()
+    overrides: dict[str, tuple[str, ...]] = {}
+    for name in names:
+        if name not in profiles:
+            raise ConfigError(f"profile {name!r} is not in {Path(path).name}; "
+                              f"allowed: {', '.join(profiles)} (or several joined by commas)")
+        table = profiles[name] or {}
+        if not isinstance(table, dict):
+            raise ConfigError(f"profiles.{name} must map task names to override lists")
+        for t, items in table.items():
+            if t not in known:
+                raise ConfigError(f"profiles.{name}: {t!r} is not a task; known: {', '.join(known)}")
+            overrides[t] = overrides.get(t, ()) + tuple(_string_list(f"profiles.{name}.{t}", items))
+    return overrides
+
+
+def load_study_plan(profile: str = "default", tasks: Sequence[str] | None = None,
                     methods: Sequence[str] | None = None, seeds: Sequence[int] | None = None,
                     path: Path = STUDY_FILE) -> StudyPlan:
     """The plan of `profile` in conf/study.yaml; tasks/methods/seeds given here replace the file's.
@@ -58,10 +82,7 @@ def load_study_plan(profile: str = "paper", tasks: Sequence[str] | None = None,
     if unknown:
         raise ConfigError(f"{path.name}: unknown key(s) {', '.join(unknown)}; allowed: "
                           f"{', '.join(STUDY_KEYS)}")
-    profiles = data.get("profiles") or {}
-    if profile not in profiles:
-        raise ConfigError(f"study profile {profile!r} is not in {path.name}; "
-                          f"allowed: {', '.join(profiles)}")
+    overrides = profile_overrides(profile, path)
     tasks = list(tasks) if tasks else _string_list("tasks", data.get("tasks"))
     methods = list(methods) if methods else _string_list("methods", data.get("methods"))
     seeds = list(seeds) if seeds is not None else data.get("seeds")
@@ -74,14 +95,6 @@ def load_study_plan(profile: str = "paper", tasks: Sequence[str] | None = None,
     for t in tasks:
         if t not in known:
             raise ConfigError(f"tasks: {t!r} is not a task; known tasks: {', '.join(known)}")
-    table = profiles[profile] or {}
-    if not isinstance(table, dict):
-        raise ConfigError(f"profiles.{profile} must map task names to override lists")
-    overrides = {}
-    for t, items in table.items():
-        if t not in known:
-            raise ConfigError(f"profiles.{profile}: {t!r} is not a task; known: {', '.join(known)}")
-        overrides[t] = tuple(_string_list(f"profiles.{profile}.{t}", items))
     for t in tasks:  # every cell's config (a method may reject a task's overrides: quench_rounds)
         cell_configs(t, methods, seeds, overrides.get(t, ()))
     return StudyPlan(profile, tuple(tasks), tuple(methods), tuple(int(s) for s in seeds), overrides)

@@ -10,11 +10,35 @@ from pipeline.config import ConfigError, config_from_dict, load_config, parse_ov
 
 @pytest.mark.parametrize("task,ep_step,quench", [("power14", 1e-2, 25), ("power57", 1e-4, 20)])
 def test_paper_hyperparameters(task, ep_step, quench):
-    c = load_config(task)
+    from pipeline.study import profile_overrides
+
+    c = load_config(task, profile_overrides("paper")[task])
     assert (c.rounds, c.steps_per_round, c.chains) == (50, 10, 10)
     assert c.repair.step_size == 1e-6 and c.predict.step_size == ep_step
+    assert c.repair.preconditioner == c.predict.preconditioner == "none"
     assert c.quench_rounds == quench and c.tempering_alpha == 5.0
     assert c.repair.grad_clip == 100.0 and c.method == "r1" and c.executor == "ray"
+
+
+@pytest.mark.parametrize("task,ep_step", [("power57", 1e-4), ("grasp_box", 1e-3)])
+def test_default_profile_adapts_from_the_research_step(task, ep_step):
+    c = load_config(task)
+    assert c.repair.step_size == c.predict.step_size == "auto"
+    assert c.predict.initial_step_size == ep_step
+    assert c.repair.preconditioner == c.predict.preconditioner == "block"
+    assert c.theta_prior.kind == "auto" and c.executor == "ray"
+    assert c.adaptation.rounds_for(c.rounds) == max(1, min(math.ceil(0.3 * c.rounds), c.rounds - 1))
+
+
+def test_every_task_has_a_paper_profile_that_loads():
+    from envs.registry import task_names
+    from pipeline.study import profile_overrides
+
+    paper = profile_overrides("paper")
+    for task in task_names():
+        if task in paper:
+            c = load_config(task, paper[task])
+            assert c.repair.step_size != "auto" and c.predict.step_size != "auto"
 
 
 def test_overrides_and_types():
@@ -46,6 +70,12 @@ def test_overrides_and_types():
     (["l2c.perturbation_stddev=inf"], "l2c.perturbation_stddev must be > 0, finite"),
     (["repair.prior_weight=0"], "repair.prior_weight must be > 0, finite"),
     (["seed=4294967296"], "seed must be an integer in [0, 2**32 - 1]"),
+    (["repair.step_size=fast"], "repair.step_size must be a number"),
+    (["repair.preconditioner=diagonal"], "repair.preconditioner must be one of none, block"),
+    (["theta_prior.kind=flat"], "theta_prior.kind must be one of auto, task, gaussian"),
+    (["theta_prior.relative_scale=0"], "theta_prior.relative_scale must be > 0"),
+    (["predict.target_acceptance=1.5"], "predict.target_acceptance must be null"),
+    (["adaptation.warmup_rounds=0"], "adaptation.warmup_rounds must be a positive integer or 'auto'"),
     (["task=power57"], "task 'power57' has its own settings in power57.yaml"),
 ])
 def test_bad_values_name_the_field(override, fragment):

@@ -21,7 +21,7 @@ def test_study_plan_profiles_and_validation(tmp_path):
     assert plan.methods == ("r1", "r0", "gd_a", "gd_r", "l2c") and plan.seeds == (0, 1, 2, 3)
     assert "power14" not in plan.overrides  # power runs the paper's config as is
     assert load_study_plan("paper", tasks=["power14"], seeds=[5]).seeds == (5,)
-    with pytest.raises(ConfigError, match="profile 'fast' is not in study.yaml; allowed: paper"):
+    with pytest.raises(ConfigError, match="profile .fast. is not in study.yaml; allowed: default, paper"):
         load_study_plan("fast")
     with pytest.raises(ConfigError, match="tasks: 'power99' is not a task"):
         load_study_plan("paper", tasks=["power99"])
