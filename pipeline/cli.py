@@ -12,7 +12,8 @@ import signal
 import sys
 import threading
 
-from pipeline.config import EXECUTOR_NAMES, METHOD_NAMES, ConfigError, check_seed, load_config
+from pipeline.config import (COMPARED_METHODS, EXECUTOR_NAMES, METHOD_NAMES, ConfigError, check_seed,
+                             load_config)
 
 
 def positive_count_argument(text: str) -> int:
@@ -47,7 +48,8 @@ def build_parser() -> argparse.ArgumentParser:
     exp.add_argument("overrides", nargs="*", metavar="key=value",
                      help="config overrides, e.g. rounds=5 repair.step_size=1e-5")
     exp.add_argument("--method", choices=METHOD_NAMES, help="r1 (RADIUM, MALA), r0 (RMH), "
-                     "gd_a, gd_r, l2c; default from the config")
+                     "gd_a, gd_r, l2c, predict (failures of a fixed policy, no repair); default "
+                     "from the config")
     exp.add_argument("--seed", type=int, help="random seed (default from the config)")
     exp.add_argument("--executor", choices=EXECUTOR_NAMES, help="where chains run")
     exp.add_argument("--config", help="a YAML file instead of conf/<task>.yaml")
@@ -66,7 +68,7 @@ def build_parser() -> argparse.ArgumentParser:
     sweep.add_argument("overrides", nargs="*", metavar="key=value",
                        help="config overrides applied to every cell")
     sweep.add_argument("--methods", help="comma-separated methods (default: "
-                                         f"{','.join(m for m in METHOD_NAMES if m != 'ula')})")
+                                         f"{','.join(m for m in COMPARED_METHODS)})")
     sweep.add_argument("--seeds", help="comma-separated seeds (default: 0,1,2,3)")
     sweep.add_argument("--address", help="a running Ray cluster (default: $RAY_ADDRESS, else local)")
     sweep.add_argument("--resume", metavar="SWEEP_ID",
@@ -298,7 +300,7 @@ def _sweep(args, overrides) -> int:
             methods, seeds, overrides = record["methods"], record["seeds"], record["overrides"]
         else:
             methods = parse_list("--methods", args.methods or ",".join(
-                m for m in METHOD_NAMES if m != "ula"), METHOD_NAMES)
+                m for m in COMPARED_METHODS), METHOD_NAMES)
             seeds = parse_list("--seeds", args.seeds or "0,1,2,3", kind=int)
         from pipeline.sweep import cell_configs
 
@@ -400,6 +402,11 @@ def _main(argv: list[str] | None) -> int:
 
             overrides = [*profile_overrides(args.profile).get(args.task, ()), *overrides]
         config = load_config(args.task, overrides, path=args.config)
+        if config.policy.from_run is not None or config.policy.from_bundle is not None:
+            from envs import make_task
+            from pipeline.policy_source import chosen_policy
+
+            chosen_policy(config, make_task(config.task))  # a bad source stops before any work
     except ConfigError as err:
         print(f"error: {err}", file=sys.stderr)
         return 2

@@ -21,6 +21,8 @@ CONF_DIR = Path(__file__).resolve().parent.parent / "conf"
 from radium_core.methods import METHODS
 
 METHOD_NAMES = tuple(METHODS)
+# the paper's five methods, what sweeps and studies compare by default (not ula or predict alone)
+COMPARED_METHODS = ("r1", "r0", "gd_a", "gd_r", "l2c")
 QUENCHING_METHODS = tuple(name for name, m in METHODS.items() if m.quench)
 EXECUTOR_NAMES = ("local", "ray")
 
@@ -107,6 +109,25 @@ class ThetaPriorConfig:
         if self.kind not in THETA_PRIORS:
             raise ConfigError(f"{prefix}.kind must be one of {', '.join(THETA_PRIORS)}, got {self.kind!r}")
         _positive(f"{prefix}.relative_scale", self.relative_scale)
+
+
+@dataclass(frozen=True)
+class PolicyConfig:
+    """The policy a run starts from (every repair chain), or that method predict attacks.
+
+    Neither set: the task's initial policy (chain 0 of its init_theta draws for method predict).
+    """
+
+    from_run: Optional[str] = None  # a finished run's id: its runs/<task>/<run_id>/policy.parquet
+    from_bundle: Optional[str] = None  # a bundle folder (checked by load_bundle): its policy.parquet
+
+    def validate(self, prefix: str) -> None:
+        if self.from_run is not None and self.from_bundle is not None:
+            raise ConfigError(f"{prefix}.from_run and {prefix}.from_bundle name two policies; set one")
+        for name in ("from_run", "from_bundle"):
+            value = getattr(self, name)
+            if value is not None and not str(value).strip():
+                raise ConfigError(f"{prefix}.{name} must be null or a non-empty run id / path")
 
 
 @dataclass(frozen=True)
@@ -213,6 +234,7 @@ class ExperimentConfig:
     predict: SamplerConfig = field(default_factory=SamplerConfig)
     adaptation: AdaptationConfig = field(default_factory=AdaptationConfig)
     theta_prior: ThetaPriorConfig = field(default_factory=ThetaPriorConfig)
+    policy: PolicyConfig = field(default_factory=PolicyConfig)
     l2c: L2CConfig = field(default_factory=L2CConfig)
     evaluation: EvaluationConfig = field(default_factory=EvaluationConfig)
     tracking: TrackingConfig = field(default_factory=TrackingConfig)
@@ -240,8 +262,8 @@ class ExperimentConfig:
                               f"rounds={self.rounds} quench_rounds={self.rounds // 2}")
         if self.tempering_alpha is not None:
             _positive("tempering_alpha", self.tempering_alpha)
-        for name in ("repair", "predict", "adaptation", "theta_prior", "l2c", "evaluation", "tracking",
-                     "output", "ray"):
+        for name in ("repair", "predict", "adaptation", "theta_prior", "policy", "l2c", "evaluation",
+                     "tracking", "output", "ray"):
             getattr(self, name).validate(name)
         return self
 

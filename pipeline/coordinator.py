@@ -68,9 +68,14 @@ def _prefixed(prefix: str, m: dict[str, Any]) -> dict[str, float]:
     return out
 
 
-def run_dir_for(config: ExperimentConfig, run_id: str) -> Path:
+def runs_root(config: ExperimentConfig) -> Path:
+    """The runs folder (output.runs_dir; a relative path is taken from the project dir)."""
     runs_dir = Path(config.output.runs_dir)
-    return (runs_dir if runs_dir.is_absolute() else project_dir() / runs_dir) / config.task / run_id
+    return runs_dir if runs_dir.is_absolute() else project_dir() / runs_dir
+
+
+def run_dir_for(config: ExperimentConfig, run_id: str) -> Path:
+    return runs_root(config) / config.task / run_id
 
 
 # Fields a resumed run may change: where and how it runs, never what it computes.
@@ -132,6 +137,7 @@ def run_experiment(config: ExperimentConfig, run_id: str | None = None, console=
     from pipeline.tracking import make_tracker
     from radium_core.keys import init_keys
     from radium_core.methods import get_method
+    from pipeline.policy_source import starting_thetas
     from pipeline.tuning import StepSizes, kernel_options, tuning_from_json, tuning_to_json
     from radium_core.rounds import round_schedule
 
@@ -149,8 +155,8 @@ def run_experiment(config: ExperimentConfig, run_id: str | None = None, console=
     keys = init_keys(config.seed)
     test_phis = np.asarray(task.sample_phi(keys.test_set, config.evaluation.test_set_size), np.float32)
     first_round = (checkpoint.round_index if checkpoint is not None else 0) + 1
-    failures_only_rounds = any(i % config.evaluation.test_every and i != config.rounds
-                               for i in range(first_round, config.rounds + 1))
+    failures_only_rounds = not method.repair or any(i % config.evaluation.test_every and i != config.rounds
+                                                    for i in range(first_round, config.rounds + 1))
     evaluator = PolicyEvaluator(task, config.chains, test_phis.shape[0],  # compiles in background
                                 config.evaluation.batch_size, failures_only_rounds,
                                 config.evaluation.workers)
@@ -158,7 +164,8 @@ def run_experiment(config: ExperimentConfig, run_id: str | None = None, console=
         state = Checkpoint(
             round_index=0, best_chain=0, initial={}, repaired={}, history=[],
             config=config.to_dict(), run_id=run_id,
-            thetas=np.asarray(task.init_theta(keys.init_theta, config.chains), np.float32),
+            thetas=starting_thetas(config, task, method,
+                                   np.asarray(task.init_theta(keys.init_theta, config.chains), np.float32)),
             phis=np.asarray(task.sample_phi(keys.init_phi, config.chains), np.float32),
             theta_logdensity=np.full(config.chains, -np.inf, np.float32),
             phi_logdensity=np.full(config.chains, -np.inf, np.float32),
@@ -250,7 +257,8 @@ def run_experiment(config: ExperimentConfig, run_id: str | None = None, console=
             def evaluate(i: int, thetas: np.ndarray, phis: np.ndarray, best: int):
                 """Round i's figures of its best policy (runs in a thread, next to round i+1)."""
                 eval_start = time.perf_counter()
-                with_test = i % config.evaluation.test_every == 0 or i == config.rounds
+                # a method that does not repair keeps the initial policy: its test figures stand
+                with_test = method.repair and (i % config.evaluation.test_every == 0 or i == config.rounds)
                 if with_test:
                     failure_costs, test_costs = evaluator.costs(thetas[best], phis, test_phis)
                 else:

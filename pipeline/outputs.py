@@ -61,7 +61,11 @@ def write_run_outputs(*, run_dir: Path, run_id: str, config, task, method, initi
         "wall_time_seconds": wall_time, "run_dir": str(run_dir),
         "resumed_from_round": resumed_from, "timing": timing or {},
         "initial": initial, "repaired": repaired, "final_policy_chain": best_chain,
-        "repair_verdict": repair_verdict(initial, repaired),
+        "repair_verdict": (repair_verdict(initial, repaired) if method.repair else
+                           {"verdict": "not_run", "initial_failure_rate": initial["failure_rate"],
+                            "repaired_failure_rate": initial["failure_rate"],
+                            "rule": f"method {config.method} predicts failures of a fixed policy and "
+                                    "runs no repair: the policy and its test figures are the initial ones"}),
         "failure_set": {"size": int(phis.shape[0]),
                         "failures": int((failure_costs > task.failure_level).sum()),
                         "mean_cost": float(np.mean(failure_costs)),

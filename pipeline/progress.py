@@ -66,6 +66,8 @@ def print_summary(console: Console, summary: Mapping[str, Any]) -> None:
         console.print("[bold red]warning: the repaired policy fails more often than the initial one "
                       "on the test set (95% intervals disjoint); look at the repair settings "
                       "(repair.step_size, repair.potential_scale) before you deploy it[/]")
+    elif verdict and verdict["verdict"] == "not_run":
+        console.print("repair: not run (prediction only: the failures below attack this fixed policy)")
     elif verdict:
         console.print(f"repair: {verdict['verdict']} (95% intervals of the test failure rate "
                       f"{'disjoint' if verdict['verdict'] == 'better' else 'overlap'})")

@@ -121,6 +121,8 @@ class StepSizes:
         self.sections = {"repair": config.repair, "predict": config.predict}
         self.targets = {name: target_acceptance(method, section.target_acceptance)
                         for name, section in self.sections.items()}
+        self.updated = [name for name, moves in (("repair", method.repair), ("predict", method.predict))
+                        if moves]
 
     def is_auto(self, population: str) -> bool:
         return self.sections[population].step_size == "auto"
@@ -142,9 +144,10 @@ class StepSizes:
         return as_numpy(tuning)
 
     def summary(self, tunings: dict[str, ChainTuning]) -> dict[str, Any]:
-        """Per population: mode, warm-up rounds, target and the step in use now."""
+        """Per population that the method moves: mode, warm-up rounds, target, the step in use now."""
         out = {}
-        for name, section in self.sections.items():
+        for name in self.updated:
+            section = self.sections[name]
             step = tunings[name].step_size
             out[name] = {"mode": "auto" if self.is_auto(name) else "fixed",
                          "step_size": float(np.exp(np.mean(np.log(step)))),

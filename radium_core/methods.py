@@ -43,6 +43,9 @@ METHODS: dict[str, Method] = {
                    description="GD_r: gradient ascent against the fixed initial prior phis"),
     "l2c": Method("l2c", "reinforce", use_gradients=False, use_mh=False, use_noise=True, predict=True,
                   repair=True, quench=False, description="L2C: REINFORCE with a moving baseline, both sides"),
+    "predict": Method("predict", "langevin", use_gradients=True, use_mh=True, use_noise=True,
+                      predict=True, repair=False, quench=True,
+                      description="prediction only: r1's MALA failure chains against a fixed policy"),
     "ula": Method("ula", "langevin", use_gradients=True, use_mh=False, use_noise=True, predict=True,
                   repair=True, quench=True, description="ULA: R_1 without the MH correction"),
 }

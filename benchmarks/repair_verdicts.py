@@ -1,0 +1,138 @@
+"""Does repair work out of the box? Runs `make experiment` for tasks x profiles x seeds, one after
+another, and keeps one row per finished run in a CSV (theta0's and the repaired policy's test
+failure rates with their intervals, the verdict, wall time and the adapted step sizes).
+
+    python benchmarks/repair_verdicts.py --tasks grasp_box,grasp_mug --seeds 0,1,2 \
+        --profiles default,paper --out docs/results/repair_verdicts.csv
+
+Rows already in the CSV are skipped, so the same command continues an interrupted table; a
+profile is a conf/study.yaml profile ("default": the task's conf as it is); `--args` adds
+overrides to every run (a budget cut, listed in the CSV's `overrides` column).
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+
+FIELDS = ("task", "profile", "method", "seed", "executor", "overrides", "initial_failure_rate",
+          "initial_ci_low", "initial_ci_high", "repaired_failure_rate", "repaired_ci_low",
+          "repaired_ci_high", "verdict", "initial_mean_cost", "repaired_mean_cost",
+          "repair_step_size", "predict_step_size", "repair_acceptance_after_warmup",
+          "predict_acceptance_after_warmup", "warmup_rounds", "predicted_failures", "chains",
+          "wall_seconds", "run_dir")
+
+
+def row_key(row) -> tuple:
+    return (row["task"], row["profile"], row["method"], str(row["seed"]), row["overrides"])
+
+
+def read_rows(path: Path) -> list[dict]:
+    if not path.exists():
+        return []
+    with open(path, newline="") as f:
+        return list(csv.DictReader(f))
+
+
+def write_rows(path: Path, rows: list[dict]) -> None:
+    """Rewrite the whole CSV through a temporary sibling, so a kill never leaves half a row."""
+    from hardware_export.atomic import atomic_path
+
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with atomic_path(path) as tmp:
+        with open(tmp, "w", newline="") as f:
+            writer = csv.DictWriter(f, FIELDS)
+            writer.writeheader()
+            writer.writerows(rows)
+
+
+def after_warmup(history: list[dict], key: str, warmup: int) -> float:
+    """Mean of a per-round figure over the rounds after warm-up (all rounds if none are)."""
+    values = [row[key] for row in history if key in row and row["round"] > warmup]
+    values = values or [row[key] for row in history if key in row]
+    return sum(values) / len(values) if values else float("nan")
+
+
+def run_one(task: str, profile: str, method: str, seed: int, executor: str, extra: list[str],
+            runs_dir: str) -> dict:
+    from pipeline.config import load_config
+    from pipeline.coordinator import run_experiment
+    from pipeline.study import profile_overrides
+
+    overrides = [*profile_overrides(profile).get(task, ()), *extra, f"method={method}",
+                 f"seed={seed}", f"executor={executor}", "tracking.enabled=false",
+                 "output.export_bundle=false", "output.views=false", "output.progress=false",
+                 f"output.runs_dir={runs_dir}"]
+    config = load_config(task, overrides)
+    start = time.perf_counter()
+    result = run_experiment(config)
+    s = result.summary
+    import pandas as pd
+
+    history = pd.read_csv(result.run_dir / "rounds.csv").to_dict("records")
+    steps = s.get("step_sizes", {})
+    warmup = max((v.get("warmup_rounds", 0) for v in steps.values()), default=0)
+    return {
+        "task": task, "profile": profile, "method": method, "seed": seed, "executor": executor,
+        "overrides": " ".join(extra),
+        "initial_failure_rate": s["initial"]["failure_rate"],
+        "initial_ci_low": s["initial"]["failure_rate_ci"][0],
+        "initial_ci_high": s["initial"]["failure_rate_ci"][1],
+        "repaired_failure_rate": s["repaired"]["failure_rate"],
+        "repaired_ci_low": s["repaired"]["failure_rate_ci"][0],
+        "repaired_ci_high": s["repaired"]["failure_rate_ci"][1],
+        "verdict": s["repair_verdict"]["verdict"],
+        "initial_mean_cost": s["initial"]["mean_cost"], "repaired_mean_cost": s["repaired"]["mean_cost"],
+        "repair_step_size": steps.get("repair", {}).get("step_size"),
+        "predict_step_size": steps.get("predict", {}).get("step_size"),
+        "repair_acceptance_after_warmup": after_warmup(history, "repair/acceptance_rate", warmup),
+        "predict_acceptance_after_warmup": after_warmup(history, "predict/acceptance_rate", warmup),
+        "warmup_rounds": warmup, "predicted_failures": s["failure_set"]["failures"],
+        "chains": config.chains, "wall_seconds": round(time.perf_counter() - start, 1),
+        "run_dir": str(result.run_dir),
+    }
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--tasks", required=True, help="comma-separated tasks")
+    parser.add_argument("--profiles", default="default", help="comma-separated profiles (default, paper)")
+    parser.add_argument("--methods", default="r1")
+    parser.add_argument("--seeds", default="0")
+    parser.add_argument("--executor", default="local")
+    parser.add_argument("--args", default="", help="overrides for every run, e.g. 'rounds=3'")
+    parser.add_argument("--runs-dir", default=str(ROOT / "runs" / "repair_verdicts"))
+    parser.add_argument("--out", default=str(ROOT / "bench-results" / "repair_verdicts.csv"))
+    args = parser.parse_args(argv)
+    from pipeline.runtime import configure_jax
+
+    configure_jax()
+    out = Path(args.out)
+    rows = read_rows(out)
+    done = {row_key(r) for r in rows}
+    extra = args.args.split()
+    for task in args.tasks.split(","):
+        for profile in args.profiles.split(","):
+            for method in args.methods.split(","):
+                for seed in (int(s) for s in args.seeds.split(",")):
+                    key = (task, profile, method, str(seed), " ".join(extra))
+                    if key in done:
+                        continue
+                    row = run_one(task, profile, method, seed, args.executor, extra, args.runs_dir)
+                    rows.append({k: row[k] for k in FIELDS})
+                    write_rows(out, rows)
+                    print(f"{task} {profile} {method} seed {seed}: "
+                          f"{100 * row['initial_failure_rate']:.1f}% -> "
+                          f"{100 * row['repaired_failure_rate']:.1f}% {row['verdict']} "
+                          f"({row['wall_seconds']:.0f} s)", flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
