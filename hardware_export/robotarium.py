@@ -5,7 +5,8 @@ uniform scale that keeps every path `BOUNDARY_MARGIN` inside the 3.2 m x 2.0 m t
 (p_robotarium = scale * p_task), and time is stretched by `time_scale` so that no reference
 waypoint moves faster than `REFERENCE_SPEED_LIMIT`, leaving the rest of the robots' 0.2 m/s to
 the controller's feedback and the barrier certificates. Robots 0..ns-1 are the seekers, ns..
-the hiders of the chosen scenario.
+the hiders of the chosen scenario. Each run starts from initial poses the Robotarium's own
+start-up reaches and drives a lead-in to its paths' starts (hardware_export.robotarium_start).
 """
 
 from __future__ import annotations
@@ -20,6 +21,7 @@ import numpy as np
 
 from hardware_export.bundle import BundleContext, BundleFile
 from hardware_export.parquet import BundleError
+from hardware_export.robotarium_start import LEAD_IN_SETTLE_S, START_SEPARATION, plan_start
 
 BOUNDARY = (-1.6, 1.6, -1.0, 1.0)     # Robotarium x_min, x_max, y_min, y_max, m
 TIME_STEP = 0.033                     # s per Robotarium iteration
@@ -27,7 +29,9 @@ MAX_LINEAR_VELOCITY = 0.2             # m/s, the robots' limit
 REFERENCE_SPEED_LIMIT = 0.12          # m/s, fastest reference waypoint (60 % of the limit)
 BOUNDARY_MARGIN = 0.15                # m between the scaled arena and the testbed's edge
 MAIN_TEMPLATE = Path(__file__).with_name("robotarium_main.py")
+SEEKERS_CHOICES = ("repaired", "nominal")   # the order of initial_poses.npy's first axis
 CONFIG_FILE = "robotarium.json"
+INITIAL_POSES_FILE = "initial_poses.npy"
 
 
 def poses_file_name(seekers: str, scenario: int) -> str:
@@ -36,6 +40,7 @@ def poses_file_name(seekers: str, scenario: int) -> str:
 
 
 def frame_scale(width: float, height: float, margin: float = BOUNDARY_MARGIN) -> float:
+    """The largest task-to-Robotarium scale that keeps a width x height arena margin inside."""
     x_half, y_half = (BOUNDARY[1] - BOUNDARY[0]) / 2, (BOUNDARY[3] - BOUNDARY[2]) / 2
     return float(min((x_half - margin) / (width / 2), (y_half - margin) / (height / 2)))
 
@@ -49,11 +54,11 @@ def max_speed(times: np.ndarray, paths: np.ndarray) -> float:
 
 @dataclass
 class RobotariumTarget:
-    """search3v5 on the Robotarium (ecosystem notes §5.1): numpy-only main.py + .npy files."""
+    """search3v5 on the Robotarium: a numpy-only main.py, its settings and the .npy paths it drives."""
 
     name: str = "robotarium"
     files = ("main.py", "robotarium.json", "time.npy", "seekers_repaired.npy", "seekers_nominal.npy",
-             "hiders.npy")
+             "hiders.npy", INITIAL_POSES_FILE)
     units = {
         "time": ("s", "game time of each state"),
         "seeker_positions": ("m", "seeker positions (time, seeker, xy), task frame"),
@@ -94,17 +99,24 @@ class RobotariumTarget:
             raise BundleError(f"{CONFIG_FILE}: a reference path leaves the Robotarium boundary")
         costs = ctx.simulations["repaired"]["cost"]
         default = int(np.argmax(costs))           # the scenario hardest for the repaired seekers
-        starts = []
+        arena_box = (-scale * meta["arena_width_m"] / 2, scale * meta["arena_width_m"] / 2,
+                     -scale * meta["arena_height_m"] / 2, scale * meta["arena_height_m"] / 2)
+        starts = {p: [plan_start(np.concatenate([seekers[p], hiders[k]], axis=1), arena_box,
+                                 REFERENCE_SPEED_LIMIT, TIME_STEP)
+                      for k in range(ctx.scenarios)] for p in SEEKERS_CHOICES}
+        initial_poses = np.stack([np.stack([run["initial_poses"] for run in starts[p]])
+                                  for p in SEEKERS_CHOICES])    # (choice, scenario, 3, robots)
+        path_starts = []
         for k in range(ctx.scenarios):
             p0 = np.concatenate([seekers["repaired"][0], hiders[k, 0]])
             d = np.linalg.norm(p0[:, None] - p0[None], axis=-1) + np.eye(len(p0)) * 1e9
-            starts.append(float(d.min()))
+            path_starts.append(float(d.min()))
         config = {
             "task": ctx.task.name, "run_id": ctx.summary["run_id"],
             "n_seekers": int(meta["n_seekers"]), "n_hiders": int(meta["n_hiders"]),
             "robots": "0..n_seekers-1 seekers, then the hiders",
             "scenarios": ctx.scenarios, "default_scenario": default, "default_seekers": "repaired",
-            "seekers_choices": ["repaired", "nominal"],
+            "seekers_choices": list(SEEKERS_CHOICES),
             "frame": {"scale": scale, "offset_m": [0.0, 0.0],
                       "task_to_robotarium": "p_robotarium = scale * p_task + offset",
                       "boundary_m": list(BOUNDARY), "margin_m": BOUNDARY_MARGIN},
@@ -118,17 +130,35 @@ class RobotariumTarget:
                       "max_waypoint_speed_mps": reference_speed},
             "controller": {"position_gain": 1.0, "si_speed_limit_mps": 0.18,
                            "projection_distance_m": 0.05, "safety_radius_m": 0.15,
-                           "barrier_gain": 100.0, "wheel_speed_fraction": 0.95,
-                           "start_separation_m": 0.25},
+                           "barrier_gain": 100.0, "wheel_speed_fraction": 0.95},
+            "start": {
+                "initial_poses_file": INITIAL_POSES_FILE,
+                "initial_poses": "(seekers choice, scenario, 3, robots): x, y, heading the "
+                                 "Robotarium drives the robots to before main.py runs",
+                "separation_m": START_SEPARATION, "box_m": [float(b) for b in arena_box],
+                "lead_in": "from the initial poses straight to the paths' starts at "
+                           "reference_speed_limit_mps in lead_in_move_s, held for "
+                           "lead_in_settle_s; then the game's time 0",
+                "lead_in_settle_s": LEAD_IN_SETTLE_S,
+                "lead_in_move_s": {p: [r["lead_in_move_s"] for r in starts[p]] for p in starts},
+                "lead_in_iterations": {p: [r["lead_in_iterations"] for r in starts[p]]
+                                       for p in starts},
+                "longest_lead_in_m": {p: [r["longest_lead_in_m"] for r in starts[p]]
+                                      for p in starts},
+                "min_separation_m": {p: [r["min_separation_m"] for r in starts[p]]
+                                     for p in starts},
+            },
             "sensing_radius_task_m": float(meta["sensing_radius_m"]),
-            "min_start_separation_m": starts,
+            "min_path_start_separation_m": path_starts,
             "predicted": {p: {"cost": ctx.simulations[p]["cost"].tolist(),
                               "escaped": ctx.simulations[p]["escaped"].tolist()}
                           for p in ("repaired", "nominal")},
             "poses_file": "poses_{seekers}_scenario{scenario}.npy",
+            "lead_in_poses_file": "leadin_{seekers}_scenario{scenario}.npy",
         }
         arrays = {"time.npy": times, "seekers_repaired.npy": seekers["repaired"],
-                  "seekers_nominal.npy": seekers["nominal"], "hiders.npy": hiders}
+                  "seekers_nominal.npy": seekers["nominal"], "hiders.npy": hiders,
+                  INITIAL_POSES_FILE: initial_poses}
         return {"config": config, "arrays": arrays}
 
     def write_files(self, ctx: BundleContext, folder: Path) -> list[BundleFile]:
@@ -151,30 +181,70 @@ class RobotariumTarget:
                        "Robotarium frame, m"),
             BundleFile("hiders.npy", f"({ctx.scenarios}, {T}, {nh}, 2) hider paths of every failure "
                        "scenario, Robotarium frame, m"),
+            BundleFile(INITIAL_POSES_FILE, f"({len(SEEKERS_CHOICES)}, {ctx.scenarios}, 3, {ns + nh}) "
+                       "initial x (m), y (m), heading (rad) of each seekers choice (repaired, "
+                       "nominal) and scenario, Robotarium frame"),
         ]
 
     def readme(self, ctx: BundleContext) -> str:
+        """The lab's section of README.md: what to upload and run, what comes back, the analysis."""
         c = self.plan(ctx)["config"]
-        pred = c["predicted"]
+        pred, st = c["predicted"], c["start"]
+        lead = {p: [f"{n} ({n * TIME_STEP:.1f} s)" for n in st["lead_in_iterations"][p]]
+                for p in SEEKERS_CHOICES}
         rows = "\n".join(
             f"| {k} | {pred['repaired']['cost'][k]:.3f} | {pred['repaired']['escaped'][k]} | "
             f"{pred['nominal']['cost'][k]:.3f} | {pred['nominal']['escaped'][k]} | "
-            f"{c['min_start_separation_m'][k]:.2f} |" for k in range(c["scenarios"]))
-        t, s = c["time"], c["speed"]
+            f"{c['min_path_start_separation_m'][k]:.2f} | {lead['repaired'][k]} | "
+            f"{lead['nominal'][k]} |" for k in range(c["scenarios"]))
+        t, s, k0 = c["time"], c["speed"], c["default_scenario"]
         return f"""
 ## On the Robotarium
 
-Upload `main.py` with `robotarium.json`, `time.npy`, `seekers_repaired.npy`,
-`seekers_nominal.npy` and `hiders.npy`. It drives {c['n_seekers']} seekers (robots
-0..{c['n_seekers'] - 1}) and {c['n_hiders']} hiders along their paths with a unicycle position
-controller behind the Robotarium's barrier certificates (boundary included), for
-{t['iterations']} iterations ({t['duration_s']:.1f} s). Pick the run with the constants at the top
-of main.py (`SEEKERS = "repaired"` or `"nominal"`, `SCENARIO = None` for the default scenario
-{c['default_scenario']}, the one hardest for the repaired seekers) or, in the simulator,
-`python main.py --seekers nominal --scenario 2` (add `--no-figure` to run headless: PyPI's
-robotarium-python-simulator 0.0.0 cannot draw its figure with current matplotlib). Each run saves the measured poses as
-`poses_<seekers>_scenario<k>.npy` ((iterations + 1, 3, robots): x, y, heading per iteration, every
-{t['robotarium_time_step_s']} s) and the same as CSV text.
+One Robotarium experiment drives {c['n_seekers']} seekers (robots 0..{c['n_seekers'] - 1}) and
+{c['n_hiders']} hiders (robots {c['n_seekers']}..{c['n_seekers'] + c['n_hiders'] - 1}) of one
+failure scenario along their paths, with either the repaired or the nominal seekers.
+
+Step by step:
+
+1. Pick the run: set the constants at the top of `main.py`, `SEEKERS = "repaired"` or
+   `"nominal"` and `SCENARIO = None` (the default scenario {k0}, the one hardest for the repaired
+   seekers) or a scenario index from the table below. Start with the repaired seekers on
+   scenario {k0}, then the nominal seekers on the same scenario.
+2. Optionally try it in the Robotarium's simulator first: `python main.py --seekers nominal
+   --scenario {k0}` (`--no-figure` runs it headless; PyPI's robotarium-python-simulator 0.0.0
+   cannot draw its figure with current matplotlib). It ends with the simulator's verdict.
+3. Submit `main.py` with `robotarium.json`, `time.npy`, `seekers_repaired.npy`,
+   `seekers_nominal.npy`, `hiders.npy` and `{INITIAL_POSES_FILE}` as one experiment.
+4. On the testbed the run has three parts:
+   - start-up, the Robotarium's own: it drives the robots from their chargers to the run's
+     initial poses, `{INITIAL_POSES_FILE}[choice, scenario]` (choice 0 repaired, 1 nominal; x, y
+     in m, heading in rad). They are the paths' first points, moved where needed so that every
+     two robots are at least {st['separation_m']} m apart inside the scaled arena, which its
+     barrier certificate lets every robot reach and turn at; each faces its lead-in or, if it
+     does not move, its path's first move.
+   - lead-in, `main.py`'s first part: every robot drives straight from its initial pose to its
+     path's first point at up to {s['reference_speed_limit_mps']} m/s, which the reference
+     reaches in `lead_in_move_s` (robotarium.json) and then holds for {st['lead_in_settle_s']} s;
+     the iterations are in the table. Two path starts closer than the barrier certificate allows
+     are reached as closely as it allows; the game then catches up.
+   - the game: {t['iterations']} iterations ({t['duration_s']:.1f} s) along the paths with a
+     unicycle position controller behind the Robotarium's barrier certificates (boundary
+     included).
+5. What comes back from the run (next to `main.py`):
+   - `poses_<seekers>_scenario<k>.npy`: the game's measured poses, (iterations + 1, 3, robots):
+     x, y, heading per iteration, every {t['robotarium_time_step_s']} s, row 0 at the game's time 0;
+   - `poses_<seekers>_scenario<k>.txt`: the same as CSV text (time_s, then x, y, theta of each
+     robot);
+   - `leadin_<seekers>_scenario<k>.npy`: the lead-in's measured poses, (lead-in iterations + 1,
+     3, robots), its last row the game's row 0; only for a run with a lead-in;
+   - the Robotarium's own record of the experiment (its log and video).
+6. Analyse each run on a machine with this project:
+   `make robotarium-analyze BUNDLE=<this folder> POSES=<folder of the run>/poses_repaired_scenario{k0}.npy`
+   prints the search cost J and the hiders that escaped, from the measured seekers against the
+   planned hiders and against the measured hiders, next to the simulation's prediction, and the
+   tracking error; add `ARGS="--json result.json"` to keep it as JSON. The poses file's name
+   tells it the seekers and the scenario.
 
 Frames: p_robotarium = {c['frame']['scale']:.4f} * p_task (the arena scaled to stay
 {c['frame']['margin_m']} m inside the testbed); t_robotarium = {t['time_scale']} * t_game. The fastest
@@ -182,11 +252,9 @@ path waypoint then moves at {s['max_waypoint_speed_mps']:.3f} m/s (unscaled
 {s['max_waypoint_speed_unscaled_mps']:.3f} m/s), below {s['reference_speed_limit_mps']} m/s, so the
 controller has the rest of the robots' {s['max_linear_velocity_mps']} m/s to correct errors.
 
-After the run: `make robotarium-analyze BUNDLE=<this folder> POSES=poses_repaired_scenario{c['default_scenario']}.npy`
-computes the search cost and the hiders that escaped from the measured seekers, next to the
-simulation's prediction:
+The simulation's prediction of each scenario, the closest two path starts, and the lead-in:
 
-| scenario | repaired J | repaired escaped | nominal J | nominal escaped | closest start, m |
-| --- | --- | --- | --- | --- | --- |
+| scenario | repaired J | repaired escaped | nominal J | nominal escaped | closest path start, m | lead-in, repaired | lead-in, nominal |
+| --- | --- | --- | --- | --- | --- | --- | --- |
 {rows}
 """

@@ -2,15 +2,20 @@
 
 Shipped as main.py in a Robotarium bundle (hardware_export/robotarium.py writes it). It needs
 only numpy and the Robotarium's `rps` package, and reads robotarium.json, time.npy,
-seekers_<repaired|nominal>.npy and hiders.npy from its own folder. Robots 0..ns-1 are the
-seekers, the rest the hiders of one failure scenario. Each iteration: a unicycle position
-controller (path feed-forward + proportional feedback, mapped to unicycle commands through the
-Robotarium's near-identity diffeomorphism), the Robotarium's unicycle barrier certificates with
-the arena boundary, and wheel-speed limits. The measured poses are saved as .npy (and CSV text)
-like the Robotarium's data-saving example. Works with the older Robotarium API
-(call_at_scripts_end) and the current one (keyword-only constructor, debug()).
+seekers_<repaired|nominal>.npy, hiders.npy and initial_poses.npy from its own folder. Robots
+0..ns-1 are the seekers, the rest the hiders of one failure scenario. The Robotarium first drives
+them to the run's initial poses (spread apart so that its own start-up reaches them); a lead-in
+then takes each robot straight to its path's start, and the game follows. Each iteration of
+both: a unicycle position controller (reference feed-forward + proportional feedback, mapped to
+unicycle commands through the Robotarium's near-identity diffeomorphism), the Robotarium's
+unicycle barrier certificates with the arena boundary, and wheel-speed limits. The game's
+measured poses are saved as .npy (and CSV text) like the Robotarium's data-saving example, the
+lead-in's as .npy. Works with the older Robotarium API (call_at_scripts_end) and the current one
+(keyword-only constructor, debug()).
 
     python main.py [--seekers repaired|nominal] [--scenario K] [--iterations N] [--out-dir DIR]
+
+--iterations counts the game's iterations; the lead-in always runs in full.
 """
 
 import argparse
@@ -31,26 +36,34 @@ HERE = os.path.dirname(os.path.abspath(__file__))
 
 
 def bundle_file(name):
+    """The bundle file `name`, next to main.py or in the working directory."""
     for folder in (HERE, os.getcwd()):
         path = os.path.join(folder, name)
         if os.path.exists(path):
             return path
-    raise FileNotFoundError(f"{name}: not next to main.py nor in {os.getcwd()}")
+    raise SystemExit(f"error: {name}: not next to main.py nor in {os.getcwd()}")
 
 
 def load_plan(seekers, scenario):
+    """One run's settings, paths (T, robots, 2), initial poses (3, robots) and lead-in."""
     with open(bundle_file("robotarium.json")) as f:
         config = json.load(f)
     if seekers not in config["seekers_choices"]:
-        raise SystemExit(f"--seekers must be one of {config['seekers_choices']}, got {seekers!r}")
+        raise SystemExit(f"error: --seekers must be one of {config['seekers_choices']}, "
+                         f"got {seekers!r}")
     scenario = config["default_scenario"] if scenario is None else int(scenario)
     hiders = np.load(bundle_file("hiders.npy"), allow_pickle=False)
     if not 0 <= scenario < hiders.shape[0]:
-        raise SystemExit(f"--scenario must be in 0..{hiders.shape[0] - 1}, got {scenario}")
+        raise SystemExit(f"error: --scenario must be in 0..{hiders.shape[0] - 1}, got {scenario}")
     paths = np.concatenate([np.load(bundle_file(f"seekers_{seekers}.npy"), allow_pickle=False),
                             hiders[scenario]], axis=1)        # (T, robots, 2), Robotarium frame
     times = np.load(bundle_file("time.npy"), allow_pickle=False)
-    return config, scenario, times, paths
+    start = config["start"]
+    initial = np.load(bundle_file(start["initial_poses_file"]), allow_pickle=False)
+    initial = np.array(initial[config["seekers_choices"].index(seekers), scenario], float)  # (3, n)
+    lead_in = (int(start["lead_in_iterations"][seekers][scenario]),
+               float(start["lead_in_move_s"][seekers][scenario]))
+    return config, scenario, times, paths, initial, lead_in
 
 
 def reference(times, paths, t):
@@ -60,30 +73,23 @@ def reference(times, paths, t):
     return ((1 - w) * paths[i] + w * paths[i + 1]).T
 
 
-def separated(points, min_distance, rounds=200):
-    """(robots, 2) points pushed apart until every pair is min_distance apart (kept in the arena)."""
-    p = np.array(points, float)
-    for _ in range(rounds):
-        d = p[:, None] - p[None]
-        dist = np.linalg.norm(d, axis=-1) + np.eye(len(p)) * 1e9
-        if dist.min() >= min_distance:
-            break
-        push = np.where(dist < min_distance, (min_distance - dist) / 2 + 1e-3, 0.0)
-        p += np.sum(d / dist[..., None] * push[..., None], axis=1)
-        p = np.clip(p, [-1.4, -0.8], [1.4, 0.8])
-    return p
+def lead_in_reference(initial, paths, move_s, t):
+    """(2, robots) lead-in positions at time t: straight from the initial positions to the
+    paths' starts in move_s seconds, then held there."""
+    w = 1.0 if move_s <= 0 else min(1.0, t / move_s)
+    return ((1 - w) * initial[:2].T + w * paths[0]).T
 
 
-def initial_poses(paths, min_distance):
-    """(3, robots): each robot at its path's start (pushed apart where two starts are closer than
-    min_distance: the controller then catches up with the path), facing its first move."""
-    heading = np.zeros(paths.shape[1])
-    for a in range(paths.shape[1]):
-        d = paths[:, a] - paths[0, a]
-        moved = np.nonzero(np.linalg.norm(d, axis=1) > 0.01)[0]
-        if moved.size:
-            heading[a] = np.arctan2(d[moved[0], 1], d[moved[0], 0])
-    return np.vstack([separated(paths[0], min_distance).T, heading])
+def run_reference(times, paths, initial, lead_in, dt):
+    """Target positions (2, robots) at iteration k: the lead-in's for k < lead-in iterations,
+    then the paths' at game time (k - lead-in iterations) * dt."""
+    iterations, move_s = lead_in
+
+    def target(k):
+        if k < iterations:
+            return lead_in_reference(initial, paths, move_s, k * dt)
+        return reference(times, paths, (k - iterations) * dt)
+    return target
 
 
 def make_robotarium(n, poses, show_figure):
@@ -130,25 +136,25 @@ def main(argv=None):
     parser.add_argument("--no-figure", action="store_true", help="headless (no Robotarium figure)")
     args = parser.parse_args(argv)
 
-    config, scenario, times, paths = load_plan(args.seekers, args.scenario)
+    config, scenario, times, paths, initial, lead_in = load_plan(args.seekers, args.scenario)
     settings = config["controller"]
     n = paths.shape[1]
     dt = float(config["time"]["robotarium_time_step_s"])
     iterations = int(config["time"]["iterations"]) if args.iterations is None else args.iterations
-    start = initial_poses(paths, float(settings["start_separation_m"]))
-    r = make_robotarium(n, start, SHOW_FIGURE and not args.no_figure)
+    r = make_robotarium(n, initial, SHOW_FIGURE and not args.no_figure)
     si_to_uni, _ = transformations.create_si_to_uni_mapping(
         projection_distance=float(settings["projection_distance_m"]))
     barrier = make_barrier(settings)
     gain, cap = float(settings["position_gain"]), float(settings["si_speed_limit_mps"])
 
-    poses = np.zeros((iterations + 1, 3, n))
-    for k in range(iterations):
+    target_at = run_reference(times, paths, initial, lead_in, dt)
+    total = lead_in[0] + iterations
+    poses = np.zeros((total + 1, 3, n))
+    for k in range(total):
         x = r.get_poses()
         poses[k] = x
-        t = k * dt
-        target = reference(times, paths, t)
-        feed_forward = (reference(times, paths, t + dt) - target) / dt
+        target = target_at(k)
+        feed_forward = (target_at(k + 1) - target) / dt
         dxi = feed_forward + gain * (target - x[:2])
         norms = np.linalg.norm(dxi, axis=0)
         dxi = dxi * np.minimum(1.0, cap / np.maximum(norms, 1e-12))
@@ -156,17 +162,22 @@ def main(argv=None):
         dxu = limit_wheels(np.asarray(dxu, float), float(settings["wheel_speed_fraction"]))
         r.set_velocities(np.arange(n), dxu)
         r.step()
-    poses[iterations] = r.get_poses()
+    poses[total] = r.get_poses()
+    lead_in_poses, poses = poses[:lead_in[0] + 1], poses[lead_in[0]:]   # both hold the game's start
 
-    name = config["poses_file"].format(seekers=args.seekers, scenario=scenario)
     os.makedirs(args.out_dir, exist_ok=True)
+    if lead_in[0]:
+        name = config["lead_in_poses_file"].format(seekers=args.seekers, scenario=scenario)
+        np.save(os.path.join(args.out_dir, name), lead_in_poses)
+    name = config["poses_file"].format(seekers=args.seekers, scenario=scenario)
     out = os.path.join(args.out_dir, name)
     np.save(out, poses)
     header = "time_s," + ",".join(f"{c}{i}" for i in range(n) for c in ("x", "y", "theta"))
     table = np.column_stack([np.arange(iterations + 1) * dt,
                              poses.transpose(0, 2, 1).reshape(iterations + 1, -1)])
     np.savetxt(out[:-4] + ".txt", table, delimiter=",", header=header, comments="")
-    print(f"saved {out} ({iterations + 1} x 3 x {n}): seekers {args.seekers}, scenario {scenario}")
+    print(f"saved {out} ({iterations + 1} x 3 x {n}) after a {lead_in[0]}-iteration lead-in: "
+          f"seekers {args.seekers}, scenario {scenario}")
     finish(r)
     return 0
 
