@@ -35,7 +35,7 @@ def spread_starts(points: np.ndarray, box: tuple[float, float, float, float],
     x_lo, x_hi, y_lo, y_hi = box
     xs = np.arange(x_lo, x_hi + 1e-9, grid_step)
     ys = np.arange(y_lo, y_hi + 1e-9, grid_step)
-    grid = np.stack(np.meshgrid(xs, ys), -1).reshape(-1, 2)
+    grid = np.clip(np.stack(np.meshgrid(xs, ys), -1).reshape(-1, 2), [x_lo, y_lo], [x_hi, y_hi])
     placed: list[np.ndarray] = []
     for i, p in enumerate(points):
         p = np.clip(p, [x_lo, y_lo], [x_hi, y_hi])
