@@ -212,17 +212,19 @@ Step by step:
    seekers) or a scenario index from the table below. Start with the repaired seekers on
    scenario {k0}, then the nominal seekers on the same scenario.
 2. Optionally try it in the Robotarium's simulator first: `python main.py --seekers nominal
-   --scenario {k0}` (`--no-figure` runs it headless; PyPI's robotarium-python-simulator 0.0.0
-   cannot draw its figure with current matplotlib). It ends with the simulator's verdict.
+   --scenario {k0}` (`--no-figure` runs it headless). The current simulator
+   (github.com/robotarium/robotarium_python_simulator) runs the testbed's start-up too; PyPI's
+   robotarium-python-simulator 0.0.0 places the robots at their initial poses at once and cannot
+   draw its figure with current matplotlib. It ends with the simulator's verdict.
 3. Submit `main.py` with `robotarium.json`, `time.npy`, `seekers_repaired.npy`,
    `seekers_nominal.npy`, `hiders.npy` and `{INITIAL_POSES_FILE}` as one experiment.
 4. On the testbed the run has three parts:
    - start-up, the Robotarium's own: it drives the robots from their chargers to the run's
      initial poses, `{INITIAL_POSES_FILE}[choice, scenario]` (choice 0 repaired, 1 nominal; x, y
      in m, heading in rad). They are the paths' first points, moved where needed so that every
-     two robots are at least {st['separation_m']} m apart inside the scaled arena, which its
-     barrier certificate lets every robot reach and turn at; each faces its lead-in or, if it
-     does not move, its path's first move.
+     two robots are at least {st['separation_m']} m apart inside the scaled arena: far enough
+     for the start-up's barrier certificate to let every robot pass, park and turn. Each faces
+     its lead-in or, if it has none, its path's first move.
    - lead-in, `main.py`'s first part: every robot drives straight from its initial pose to its
      path's first point at up to {s['reference_speed_limit_mps']} m/s, which the reference
      reaches in `lead_in_move_s` (robotarium.json) and then holds for {st['lead_in_settle_s']} s;
@@ -252,7 +254,8 @@ path waypoint then moves at {s['max_waypoint_speed_mps']:.3f} m/s (unscaled
 {s['max_waypoint_speed_unscaled_mps']:.3f} m/s), below {s['reference_speed_limit_mps']} m/s, so the
 controller has the rest of the robots' {s['max_linear_velocity_mps']} m/s to correct errors.
 
-The simulation's prediction of each scenario, the closest two path starts, and the lead-in:
+The simulation's prediction of each scenario, the closest two path starts (repaired seekers and
+the hiders), and the lead-in's iterations:
 
 | scenario | repaired J | repaired escaped | nominal J | nominal escaped | closest path start, m | lead-in, repaired | lead-in, nominal |
 | --- | --- | --- | --- | --- | --- | --- | --- |

@@ -10,6 +10,7 @@ import ast
 import importlib.util
 import json
 import os
+import re
 import subprocess
 import sys
 import types
@@ -89,6 +90,16 @@ def test_main_runs_in_the_robotarium_simulator(simulator_run, bundle):
     text = np.loadtxt(out / f"poses_repaired_scenario{scenario}.txt", delimiter=",", skiprows=1)
     assert text.shape == (ITERATIONS + 1, 1 + 3 * 8)
     assert not (out / "main.py").exists()  # it ran from the bundle, files found next to it
+    # the lead-in ends where the game's poses begin, near the paths' starts
+    config = bundle.json("robotarium.json")
+    lead_in = np.load(out / f"leadin_repaired_scenario{scenario}.npy", allow_pickle=False)
+    assert lead_in.shape == (config["start"]["lead_in_iterations"]["repaired"][scenario] + 1, 3, 8)
+    np.testing.assert_array_equal(lead_in[-1], poses[0])
+    initial = bundle.array("initial_poses.npy")[0, scenario]
+    np.testing.assert_allclose(lead_in[0], initial, atol=1e-9)
+    path_starts = np.concatenate([bundle.array("seekers_repaired.npy")[0],
+                                  bundle.array("hiders.npy")[scenario, 0]])
+    assert np.linalg.norm(poses[0, :2].T - path_starts, axis=1).mean() < 0.1
 
 
 def test_analysis_of_the_simulator_poses(simulator_run, bundle, tmp_path, capsys):
@@ -160,3 +171,15 @@ def test_main_with_the_current_robotarium_api(bundle, tmp_path, monkeypatch):
     assert calls[0] == ["initial_conditions", "number_of_robots", "show_figure", "sim_in_real_time"]
     assert "uni_barrier" in calls and calls[-1] == "debug"
     assert np.load(tmp_path / "poses_nominal_scenario0.npy").shape == (6, 3, 8)
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["--seekers", "greedy"], "error: --seekers must be one of ['repaired', 'nominal']"),
+    (["--scenario", "99"], "error: --scenario must be in 0.."),
+])
+def test_main_names_the_bad_argument(bundle, argv, message):
+    spec = importlib.util.spec_from_file_location("robotarium_main", bundle.path / "main.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    with pytest.raises(SystemExit, match=re.escape(message)):
+        module.main(argv + ["--no-figure"])
