@@ -19,6 +19,7 @@ import importlib.util
 import json
 import os
 import random
+import re
 import subprocess
 import sys
 import tempfile
@@ -66,7 +67,16 @@ def run_one(bundle: Path, seekers: str, scenario: int, mode: str, seed: int, out
                                    "exit": code}), flush=True)
 
 
+def simulator_version(simulator: Path) -> str | None:
+    """The VERSION its setup.py declares (its rps/__version__.py is empty)."""
+    setup = simulator / "setup.py"
+    found = re.search(r"^VERSION\s*=\s*['\"]([^'\"]+)['\"]", setup.read_text(), re.M) \
+        if setup.exists() else None
+    return found[1] if found else None
+
+
 def verdict_of(stdout: str) -> str | None:
+    """The end-of-script verdict the current simulator printed, in VERDICTS' words."""
     for words, verdict in VERDICTS.items():
         if words in stdout:
             return verdict
@@ -133,8 +143,6 @@ def main(argv: list[str] | None = None) -> int:
     if unknown:
         print(f"error: --modes: {unknown} not in {sorted(MODES)}", file=sys.stderr)
         return 2
-    version = {}
-    exec((args.simulator / "rps" / "__version__.py").read_text(), version)
     rows = []
     for seekers in config["seekers_choices"]:
         for scenario in range(config["scenarios"]):
@@ -145,7 +153,7 @@ def main(argv: list[str] | None = None) -> int:
                 print(json.dumps(row), flush=True)
     result = {"benchmark": "bench_robotarium_startup", "host_cpu": host_cpu(),
               "simulator": {"repository": "github.com/robotarium/robotarium_python_simulator",
-                            "revision": args.revision, "version": version.get("__version__")},
+                            "revision": args.revision, "version": simulator_version(args.simulator)},
               "bundle": {"task": config["task"], "run_id": config["run_id"],
                          "scenarios": config["scenarios"],
                          "start_separation_m": config["start"]["separation_m"],
