@@ -5,8 +5,11 @@ SHA-256, size and meaning), policy.parquet (the run's repaired policy, byte for 
 failures.parquet (one row per predicted failure scenario: phi, cost, log-density, and the
 simulated outcome of the repaired and the nominal policy as fixed-size list columns with shapes
 and units in the schema metadata) and README.md. A task with a hardware target (see TARGETS)
-adds the target's own files (the Robotarium's main.py and .npy files for search3v5; a car
-target for highway_car plugs in the same way).
+adds the target's own files (the Robotarium's main.py and .npy files for search3v5, the car's
+ONNX policies and scenario files for highway_car). A target that sets `prior_sample_size` also
+gets prior_sample.parquet: that many i.i.d. prior scenarios drawn with a fixed key derived from
+the run's seed (prior_sample_key), simulated with both policies like the failure scenarios, so
+the lab can compare the policies on the paper's unbiased hardware sample as well.
 
 The bundle is built in a hidden temporary folder next to its destination, checked with
 `load_bundle`, and renamed into place: a reader never sees half a bundle. `load_bundle` checks
@@ -38,8 +41,12 @@ from hardware_export.parquet import (ArrayColumn, BundleError, read_failure_set,
 BUNDLE_SCHEMA_VERSION = "1"
 MANIFEST = "manifest.json"
 REQUIRED_FILES = ("policy.parquet", "failures.parquet", "README.md")
+PRIOR_SAMPLE_FILE = "prior_sample.parquet"  # required where the target sets prior_sample_size
+# fold_in tag of the prior sample's key under PRNGKey(seed): apart from radium_core.keys' streams
+# (0 and 1), so the hardware sample shares no draws with the run's chains or its test set.
+PRIOR_SAMPLE_STREAM = 0x4857
+SCENARIO_KINDS = ("predicted_failure", "prior_sample")  # failures.parquet rows, then the sample's
 # task name -> "module:attribute" of its hardware target (imported only when a bundle needs it).
-# The car bundle adds "highway_car": "hardware_export.car:CarTarget" once that task exists.
 TARGETS: dict[str, str] = {"search3v5": "hardware_export.robotarium:RobotariumTarget",
                            "highway_car": "hardware_export.car:CarTarget"}
 POLICIES = ("repaired", "nominal")  # the simulated outcome of each, per failure scenario
@@ -55,10 +62,39 @@ class BundleContext:
     thetas: dict[str, np.ndarray]          # "repaired" / "nominal" -> (theta_dim,)
     failures: dict[str, Any]               # read_failure_set of the run (phi, cost, ...)
     simulations: dict[str, dict[str, np.ndarray]]  # policy -> simulate output, (scenarios, ...)
+    prior_phis: np.ndarray | None = None   # (prior scenarios, phi_dim): the fixed prior sample
+    prior_simulations: dict[str, dict[str, np.ndarray]] | None = None  # as simulations
 
     @property
     def scenarios(self) -> int:
+        """How many predicted failure scenarios (rows of failures.parquet)."""
         return int(self.failures["phi"].shape[0])
+
+    @property
+    def prior_scenarios(self) -> int:
+        """How many prior-sample scenarios (0 for a target without a prior sample)."""
+        return 0 if self.prior_phis is None else int(self.prior_phis.shape[0])
+
+    def labels(self) -> list[tuple[int, str, int]]:
+        """(scenario id, kind, index within kind) of every scenario: the predicted failures
+        first (id = index), then the prior sample (id = failures + index)."""
+        return ([(i, SCENARIO_KINDS[0], i) for i in range(self.scenarios)]
+                + [(self.scenarios + i, SCENARIO_KINDS[1], i) for i in range(self.prior_scenarios)])
+
+    def all_phis(self) -> np.ndarray:
+        """(all scenarios, phi_dim) in the order of labels()."""
+        parts = [np.asarray(self.failures["phi"], np.float32)]
+        if self.prior_phis is not None:
+            parts.append(np.asarray(self.prior_phis, np.float32))
+        return np.concatenate(parts)
+
+    def all_simulations(self, policy: str) -> dict[str, np.ndarray]:
+        """One policy's simulate outputs over all scenarios, in the order of labels()."""
+        own = self.simulations[policy]
+        if not self.prior_simulations:
+            return own
+        prior = self.prior_simulations[policy]
+        return {k: np.concatenate([own[k], prior[k]]) for k in own}
 
 
 @dataclass
@@ -77,6 +113,8 @@ class Target(Protocol):
     units: Mapping[str, tuple[str, str]]   # simulate output name -> (unit, one-line meaning)
     # Optional attribute `failure_outputs: tuple[str, ...]`: the simulate outputs that go into
     # failures.parquet (default: all; a vision task would leave out its rendered images).
+    # Optional attribute `prior_sample_size: int`: how many fixed prior scenarios the bundle
+    # adds (prior_sample.parquet, BundleContext.prior_*; default 0: none).
 
     def write_files(self, ctx: BundleContext, folder: Path) -> list[BundleFile]: ...
 
@@ -94,6 +132,7 @@ class Bundle:
     failures: dict[str, Any]
     failures_metadata: dict[str, str]
     files: dict[str, Path] = field(default_factory=dict)   # manifest path -> absolute path
+    prior: dict[str, Any] | None = None    # read_failure_set of prior_sample.parquet, if any
 
     def array(self, name: str) -> np.ndarray:
         """A .npy file of the bundle, loaded without pickle (checked by load_bundle)."""
@@ -127,6 +166,24 @@ def nominal_theta(task, config: Mapping[str, Any]) -> np.ndarray:
     return np.asarray(thetas, np.float32)[0]
 
 
+def prior_sample_size(target: Target | None) -> int:
+    """How many fixed prior scenarios a bundle of this target holds (0: none)."""
+    return int(getattr(target, "prior_sample_size", 0) or 0)
+
+
+def prior_sample_key(seed: int):
+    """The prior sample's key: fold_in(PRNGKey(seed), PRIOR_SAMPLE_STREAM), fixed per seed."""
+    import jax
+
+    return jax.random.fold_in(jax.random.PRNGKey(int(seed)), PRIOR_SAMPLE_STREAM)
+
+
+def prior_sample(task, seed: int, size: int) -> np.ndarray:
+    """(size, phi_dim) i.i.d. prior scenarios task.sample_phi(prior_sample_key(seed), size):
+    the same for every bundle of a run, and reproducible from the seed alone."""
+    return np.asarray(task.sample_phi(prior_sample_key(seed), int(size)), np.float32)
+
+
 def simulate_scenarios(task, thetas: Mapping[str, np.ndarray],
                        phis: np.ndarray) -> dict[str, dict[str, np.ndarray]]:
     """task.simulate(theta, phi) for every policy and every row of phis (one compilation):
@@ -140,11 +197,12 @@ def simulate_scenarios(task, thetas: Mapping[str, np.ndarray],
     return {n: {k: np.asarray(v[i]) for k, v in out.items()} for i, n in enumerate(names)}
 
 
-def _failure_arrays(ctx: BundleContext, target: Target | None) -> dict[str, ArrayColumn]:
+def _failure_arrays(simulations: Mapping[str, Mapping[str, np.ndarray]],
+                    target: Target | None) -> dict[str, ArrayColumn]:
     units = dict(getattr(target, "units", {}) or {})
     keep = getattr(target, "failure_outputs", None)
     arrays = {}
-    for policy, outputs in ctx.simulations.items():
+    for policy, outputs in simulations.items():
         for key, values in outputs.items():
             if keep is not None and key not in keep:
                 continue
@@ -155,7 +213,7 @@ def _failure_arrays(ctx: BundleContext, target: Target | None) -> dict[str, Arra
 
 
 def _verdict(summary: Mapping[str, Any]) -> dict[str, Any] | None:
-    """The run's repair verdict (summaries written before 2026-12-22 lack it: from their metrics)."""
+    """The run's repair verdict (older summaries lack it: then it is computed from their metrics)."""
     if summary.get("repair_verdict"):
         return summary["repair_verdict"]
     if summary.get("initial") and summary.get("repaired"):
@@ -203,6 +261,7 @@ pipeline export {s['run_id']}`): method {s['method']}, seed {s['seed']}, {code}.
 
 Failure: cost J > {ctx.task.failure_level}. failures.parquet holds the {ctx.scenarios} predicted
 failure scenarios of the run (column `is_failure` marks those above J* against the repaired policy).
+{_prior_readme(ctx, manifest)}
 
 ## Files
 
@@ -224,6 +283,18 @@ array columns are flat fixed-size lists, reshaped with the `shape` in the schema
 {section}"""
 
 
+def _prior_readme(ctx: BundleContext, manifest: dict[str, Any]) -> str:
+    sample = manifest.get("prior_sample")
+    if not sample:
+        return ""
+    return (f"\n{PRIOR_SAMPLE_FILE} holds a fixed test set of {ctx.prior_scenarios} i.i.d. prior "
+            "scenarios (the hardware sample), with the same columns (cost and `is_failure` against "
+            f"the repaired policy, log-density = the prior's log-density). They are drawn as "
+            f"`{sample['draw']}` (JAX {manifest['versions'].get('jax', '?')}, default threefry "
+            "PRNG): the same for every bundle of the run, and independent of the run's chains "
+            "and its test set.\n")
+
+
 def write_bundle(run_dir: str | Path, out_dir: str | Path = "bundles", *,
                  created: str | None = None) -> Path:
     """Write bundles/<task>/<run_id>/ for the finished run in `run_dir`; returns the bundle path.
@@ -241,8 +312,20 @@ def write_bundle(run_dir: str | Path, out_dir: str | Path = "bundles", *,
     task = make_task(summary["task"])
     target = target_for(task.name)
     thetas = {"repaired": theta, "nominal": nominal_theta(task, summary["config"])}
-    simulations = simulate_scenarios(task, thetas, failures["phi"])
-    ctx = BundleContext(run_dir, summary, task, thetas, failures, simulations)
+    n_prior = prior_sample_size(target)
+    if n_prior:
+        # one compilation for the failure scenarios and the prior sample together
+        prior_phis = prior_sample(task, summary["config"]["seed"], n_prior)
+        n_fail = failures["phi"].shape[0]
+        both = simulate_scenarios(task, thetas, np.concatenate(
+            [np.asarray(failures["phi"], np.float32), prior_phis]))
+        simulations = {p: {k: v[:n_fail] for k, v in out.items()} for p, out in both.items()}
+        prior_sims = {p: {k: v[n_fail:] for k, v in out.items()} for p, out in both.items()}
+        ctx = BundleContext(run_dir, summary, task, thetas, failures, simulations,
+                            prior_phis, prior_sims)
+    else:
+        simulations = simulate_scenarios(task, thetas, failures["phi"])
+        ctx = BundleContext(run_dir, summary, task, thetas, failures, simulations)
 
     final = Path(out_dir) / task.name / summary["run_id"]
     final.parent.mkdir(parents=True, exist_ok=True)
@@ -254,12 +337,28 @@ def write_bundle(run_dir: str | Path, out_dir: str | Path = "bundles", *,
                                "radium.git")}
         write_failure_set(tmp / "failures.parquet", failures["phi"], failures["cost"],
                           failures["logdensity"], task.failure_level, task.phi_blocks,
-                          provenance, arrays=_failure_arrays(ctx, target))
+                          provenance, arrays=_failure_arrays(ctx.simulations, target))
         files = [BundleFile("policy.parquet", "the repaired policy theta (one row; flat and one "
                             "column per named block), copied from the run"),
                  BundleFile("failures.parquet", "one row per predicted failure scenario: phi, cost "
                             "against the repaired policy, log-density, and the simulated outcome of "
                             "the repaired and nominal policies")]
+        prior_info = None
+        if n_prior:
+            draw = (f"task.sample_phi(jax.random.fold_in(jax.random.PRNGKey({summary['config']['seed']}), "
+                    f"{PRIOR_SAMPLE_STREAM}), {n_prior})")
+            prior_info = {"file": PRIOR_SAMPLE_FILE, "size": n_prior, "draw": draw,
+                          "stream": PRIOR_SAMPLE_STREAM}
+            logprior = np.asarray(_batched_logprior(task, ctx.prior_phis), np.float32)
+            write_failure_set(tmp / PRIOR_SAMPLE_FILE, ctx.prior_phis,
+                              ctx.prior_simulations["repaired"]["cost"], logprior,
+                              task.failure_level, task.phi_blocks,
+                              {**provenance, "sample": "prior", "draw": draw},
+                              arrays=_failure_arrays(ctx.prior_simulations, target))
+            files.append(BundleFile(PRIOR_SAMPLE_FILE, f"{n_prior} i.i.d. prior scenarios drawn "
+                                    "with a fixed key from the run's seed (see README): phi, cost "
+                                    "against the repaired policy, prior log-density, and the "
+                                    "simulated outcome of the repaired and nominal policies"))
         if target is not None:
             written = target.write_files(ctx, tmp)
             if sorted(f.path for f in written) != sorted(target.files):
@@ -277,6 +376,7 @@ def write_bundle(run_dir: str | Path, out_dir: str | Path = "bundles", *,
             "git": git_revision() or "unknown", "run_git": summary.get("git"),
             "created_utc": created or _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
             "failure_level": task.failure_level, "scenarios": ctx.scenarios,
+            "prior_scenarios": ctx.prior_scenarios, "prior_sample": prior_info,
             "test_metrics": {"initial": summary.get("initial"), "repaired": summary.get("repaired")},
             "repair_verdict": _verdict(summary),
             "mlflow": summary.get("mlflow"), "versions": versions(),
@@ -294,6 +394,12 @@ def write_bundle(run_dir: str | Path, out_dir: str | Path = "bundles", *,
         if tmp.exists():
             shutil.rmtree(tmp)
     return final
+
+
+def _batched_logprior(task, phis: np.ndarray) -> np.ndarray:
+    import jax
+
+    return np.asarray(jax.vmap(task.phi_logprior)(np.asarray(phis, np.float32)))
 
 
 def _file_entry(folder: Path, f: BundleFile) -> dict[str, Any]:
@@ -332,7 +438,8 @@ def _expected_files(root: Path, manifest: dict[str, Any]) -> tuple[str, ...]:
                               f"{known} or null (a task without a hardware target)")
         raise BundleError(f"{manifest_path}: 'target' is {target!r}, but a {task} bundle's target "
                           f"is {getattr(own, 'name', None)!r}")
-    return REQUIRED_FILES + (tuple(own.files) if own is not None else ())
+    prior = (PRIOR_SAMPLE_FILE,) if prior_sample_size(own) else ()
+    return REQUIRED_FILES + prior + (tuple(own.files) if own is not None else ())
 
 
 def _check_config(root: Path, manifest: dict[str, Any]) -> None:
@@ -436,6 +543,15 @@ def load_bundle(path: str | Path) -> Bundle:
     if failures["phi"].shape[0] != manifest.get("scenarios"):
         raise BundleError(f"{files['failures.parquet']}: {failures['phi'].shape[0]} rows, "
                           f"{MANIFEST} says {manifest.get('scenarios')} scenarios")
+    prior = None
+    if PRIOR_SAMPLE_FILE in files:
+        prior, _ = read_failure_set(files[PRIOR_SAMPLE_FILE])
+        if prior["phi"].shape[0] != manifest.get("prior_scenarios"):
+            raise BundleError(f"{files[PRIOR_SAMPLE_FILE]}: {prior['phi'].shape[0]} rows, "
+                              f"{MANIFEST} says {manifest.get('prior_scenarios')} prior scenarios")
+        if prior["phi"].shape[1] != failures["phi"].shape[1]:
+            raise BundleError(f"{files[PRIOR_SAMPLE_FILE]}: phi has {prior['phi'].shape[1]} "
+                              f"entries, failures.parquet's {failures['phi'].shape[1]}")
     for entry in manifest["files"]:
         p = files[entry["path"]]
         if p.suffix == ".npy":
@@ -447,5 +563,5 @@ def load_bundle(path: str | Path) -> Bundle:
                 json.loads(p.read_text())
             except (json.JSONDecodeError, UnicodeDecodeError) as err:
                 raise BundleError(f"{p}: not JSON ({err})") from None
-    return Bundle(root, manifest, theta, policy_meta, failures, failures_meta, files)
+    return Bundle(root, manifest, theta, policy_meta, failures, failures_meta, files, prior)
 

@@ -1,9 +1,11 @@
 """The 1/10-scale car target of a highway_car bundle: policy.onnx (+ nominal), its sidecar, the
-failure scenarios as the other cars' trajectories, predicted outcomes, and a ROS 2 node.
+scenarios as the other cars' trajectories, predicted outcomes, the outcome rule and a ROS 2 node.
 
-Why: at the lab a person drives the other cars along the predicted failure scenarios and runs
-the repaired (and the nominal) policy on the car. Every policy.onnx is checked against the JAX
-policy with ONNX Runtime on each closed-loop observation of every scenario before it is written.
+Why: at the lab a person drives the other cars along the predicted failure scenarios and the
+fixed prior sample (PRIOR_SAMPLE_SIZE i.i.d. prior scenarios) and runs the repaired and the
+nominal policy on the car; `make car-analyze` scores the logged runs with outcome_rule.json.
+Every policy.onnx is checked against the JAX policy with ONNX Runtime on each closed-loop
+observation of every scenario before it is written.
 Frame: the task's track frame (x along the track, y lateral, lanes at y = +-0.5 m, yaw 0 = +x).
 """
 
@@ -22,10 +24,12 @@ from hardware_export.bundle import BundleContext, BundleFile
 from hardware_export.onnx_policy import OPSET, build_car_policy_model, run_onnx, save_model
 from hardware_export.parquet import BundleError
 
-PARITY_ATOL = 1e-4          # |ONNX Runtime - JAX| on every observed step (issue 6)
+PARITY_ATOL = 1e-4          # |ONNX Runtime - JAX| allowed on every observed step
 OTHERS_ATOL = 1e-4          # m: other_cars.csv vs the rollout before the ego is done
 NODE_TEMPLATE = Path(__file__).with_name("car_node.py")
 SIDECAR = "policy.json"
+OUTCOME_RULE = "outcome_rule.json"
+PRIOR_SAMPLE_SIZE = 20      # the paper's hardware sample: i.i.d. prior scenarios per bundle
 POLICY_FILES = {"repaired": "policy.onnx", "nominal": "policy_nominal.onnx"}
 
 
@@ -56,6 +60,52 @@ def parity(model_bytes: bytes, sim: dict[str, np.ndarray], ego_init) -> float:
     actions = run_onnx(model_bytes, obs["depth"].reshape((s * t,) + obs["depth"].shape[2:]),
                        obs["ego_state"].reshape(s * t, 4), np.tile(obs["progress"], s))
     return float(np.max(np.abs(actions - np.asarray(sim["action"], np.float32).reshape(s * t, 2))))
+
+
+def outcome_rule(task) -> dict[str, Any]:
+    """The simulator's scoring of a run, as numbers car-analyze rebuilds it from: the car and
+    wall geometry of the collision check, the reward, the done rule, the cost J and J*."""
+    cfg = _highway_config(task)
+    return {
+        "task": task.name, "dt_s": float(cfg.car.dt), "horizon_steps": int(cfg.horizon),
+        "other_cars": len(cfg.others_init),
+        "car_scale": cfg.car_scale, "car_length_m": cfg.car_length, "car_width_m": cfg.car_width,
+        "corner_height_m": cfg.collision_z, "sdf_sharpness": cfg.sdf_sharpness,
+        "walls": {"y_m": list(cfg.wall_y), "half_size_m": list(cfg.wall_half),
+                  "rounding_m": cfg.wall_rounding},
+        "speed_reward": cfg.speed_reward, "collision_penalty": cfg.penalty,
+        "collision_sharpness": cfg.collision_sharpness, "softmin_sharpness": cfg.softmin_sharpness,
+        "x_done_m": cfg.x_done, "failure_level": cfg.failure_level,
+        "collision": "d = min over the ego's 4 footprint corners (car_length_m x car_width_m at "
+                     "corner_height_m, rotated by the ego's yaw) of the smooth-union SDF "
+                     "(sdf_sharpness) of the walls and the other cars (envs.render car shape at "
+                     "car_scale, at their x, y, yaw); d < 0 is a collision",
+        "reward": "r_k = speed_reward (x_k - x_(k-1)) / dt_s - collision_penalty "
+                  "sigmoid(-collision_sharpness d_k) for steps k = 1 .. horizon_steps at t = k dt_s",
+        "done": "after the first step with d_k < 0 or x_k > x_done_m: later rewards are 0",
+        "cost": "J = logsumexp(-softmin_sharpness r) / softmin_sharpness over all horizon_steps "
+                "rewards; J > failure_level is a failure",
+    }
+
+
+def log_format(n_cars: int) -> str:
+    """The README's description of the car-analyze log (hardware_export.car_log reads it)."""
+    from hardware_export.car_log import pose_columns
+
+    cols = ", ".join(f"`{c}`" for c in ["scenario", "policy", "t"] + pose_columns(n_cars))
+    return f"""Log format: a CSV file with a header line and one row per time sample of a run, with
+the columns
+
+{cols}
+
+(any order; further columns are ignored). `scenario` is the scenario id above,
+`policy` is `repaired` or `nominal`, `t` the time in s since the policy's first action (the
+run must have a row at t <= 0), poses in the track frame (x, y in m, yaw in rad; other car i
+in `car<i>_*`, in the order of `other_cars.csv`). Rows of one run may be at any rate; its
+times must increase, and it must last until the run is done (a collision, x past the finish
+line, or the horizon). The poses are interpolated linearly (yaw unwrapped) to the simulator's
+steps. One run per scenario and policy in a file; give repeated runs in further files. A
+malformed log is refused with `error: <file>:<line>: ...` and exit code 2."""
 
 
 def _first_true_time(flags: np.ndarray, times: np.ndarray) -> float | None:
@@ -129,11 +179,12 @@ def depth_range(task) -> dict[str, Any]:
 
 @dataclass
 class CarTarget:
-    """highway_car on the 1/10-scale car (ecosystem notes §5.2, spec §6)."""
+    """highway_car on the 1/10-scale car: ONNX policies, scenarios, predictions, ROS 2 node."""
 
     name: str = "f1tenth_car"
     files = ("policy.onnx", "policy_nominal.onnx", "policy.json", "other_cars.csv",
-             "predicted_outcomes.csv", "ros2_policy_node.py")
+             "predicted_outcomes.csv", OUTCOME_RULE, "ros2_policy_node.py")
+    prior_sample_size = PRIOR_SAMPLE_SIZE
     units = {
         "time": ("s", "time at the end of each 0.1 s step"),
         "ego": ("m, m, rad, m/s", "ego state [x, y, yaw, v] after each step, track frame"),
@@ -156,7 +207,7 @@ class CarTarget:
         for policy, filename in POLICY_FILES.items():
             model = build_car_policy_model(ctx.thetas[policy], spec)
             data = model.SerializeToString()
-            err = parity(data, ctx.simulations[policy], ego_init)
+            err = parity(data, ctx.all_simulations(policy), ego_init)
             if not err <= PARITY_ATOL:
                 raise BundleError(f"{filename}: ONNX Runtime differs from the JAX policy by {err:.3g} "
                                   f"on the closed-loop observations (allowed {PARITY_ATOL})")
@@ -165,8 +216,10 @@ class CarTarget:
         (folder / SIDECAR).write_text(json.dumps(self.sidecar(ctx, spec, checks), indent=2) + "\n")
         self._write_scenarios(ctx, folder / "other_cars.csv")
         self._write_outcomes(ctx, folder / "predicted_outcomes.csv")
+        (folder / OUTCOME_RULE).write_text(json.dumps(outcome_rule(ctx.task), indent=2) + "\n")
         shutil.copyfile(NODE_TEMPLATE, folder / "ros2_policy_node.py")
-        n, steps = ctx.scenarios, ctx.simulations["repaired"]["ego"].shape[1]
+        n, prior = ctx.scenarios, ctx.prior_scenarios
+        steps = ctx.simulations["repaired"]["ego"].shape[1]
         return [
             BundleFile("policy.onnx", f"the repaired policy, ONNX opset {OPSET}: depth (N, 12, 16) m, "
                        "ego_state (N, 4), progress (N, 1) in, action (N, 2) [accel m/s^2, steer rad] out"),
@@ -174,11 +227,14 @@ class CarTarget:
                        "the before/after comparison"),
             BundleFile(SIDECAR, "inputs, outputs, shapes, units, normalisation, control rate, action "
                        "bounds, frames, camera and the ONNX Runtime parity check"),
-            BundleFile("other_cars.csv", f"{n} failure scenarios x {steps + 1} times x 2 cars: the other "
-                       "cars' trajectories in the track frame (m, s, rad, m/s), to drive or script; "
-                       "independent of the policy (they drive on after an ego collision)"),
-            BundleFile("predicted_outcomes.csv", "per scenario and policy: predicted cost, failure, "
-                       "collision time, closest distance, final position"),
+            BundleFile("other_cars.csv", f"({n} predicted failure + {prior} prior sample) scenarios x "
+                       f"{steps + 1} times x 2 cars: the other cars' trajectories in the track frame "
+                       "(m, s, rad, m/s), to drive or script; independent of the policy (they drive "
+                       "on after an ego collision)"),
+            BundleFile("predicted_outcomes.csv", "per scenario (id, kind, index) and policy: "
+                       "predicted cost, failure, collision time, closest distance, final position"),
+            BundleFile(OUTCOME_RULE, "the simulator's rule that scores a run (car geometry, walls, "
+                       "reward, done, cost J, J*), used by `make car-analyze` on logged runs"),
             BundleFile("ros2_policy_node.py", "ROS 2 (rclpy) node: depth image + odometry in, "
                        "ackermann_msgs/AckermannDriveStamped out, ONNX Runtime inside"),
         ]
@@ -213,19 +269,20 @@ class CarTarget:
             "camera": {"width_px": cols, "height_px": rows, **cam},
             "depth_range": depth_range(ctx.task),
             "policy": {"kind": "LQR tracking of a waypoint plan + vision braking + 0.1 x tanh MLP "
-                               "residual on depth (spec §6)",
+                               "residual on depth",
                        "plan_points": spec["plan_shape"][0], "mlp_layers": spec["mlp_layers"],
                        "gain": spec["gain"], "brake": spec["brake"]},
             "parity": {"runtime": "onnxruntime CPU", "max_abs_error": checks,
                        "tolerance": PARITY_ATOL,
-                       "on": "every step of every failure scenario's closed-loop rollout"},
+                       "on": "every step of every scenario's closed-loop rollout (predicted "
+                             "failures and the prior sample)"},
         }
 
     def _write_scenarios(self, ctx: BundleContext, path: Path) -> None:
         # The other cars' own trajectories: the closed-loop rollout freezes them with the ego once
         # it is done (collision or finish), but on the track they drive on regardless.
-        sim = ctx.simulations["repaired"]
-        others = others_trajectories(ctx.task, ctx.failures["phi"])         # (S, T + 1, n, 4)
+        sim = ctx.all_simulations("repaired")
+        others = others_trajectories(ctx.task, ctx.all_phis())              # (S, T + 1, n, 4)
         recorded = np.asarray(sim["others"], np.float64)                     # (S, T, n, 4)
         if others.shape[:2] != (recorded.shape[0], recorded.shape[1] + 1):
             raise BundleError(f"other_cars.csv: trajectories {others.shape} do not fit the "
@@ -242,39 +299,43 @@ class CarTarget:
         tmp = path.with_name(path.name + ".tmp")
         with open(tmp, "w", newline="") as f:
             w = csv.writer(f)
-            w.writerow(["scenario", "car", "time_s", "x_m", "y_m", "yaw_rad", "v_mps"])
-            for s in range(others.shape[0]):
+            w.writerow(["scenario", "kind", "index", "car", "time_s", "x_m", "y_m", "yaw_rad",
+                        "v_mps"])
+            for s, kind, index in ctx.labels():
                 states = others[s]                                           # (T + 1, n, 4)
                 for car in range(states.shape[1]):
                     for k, t in enumerate(times):
-                        w.writerow([s, car, f"{t:.3f}", *(f"{v:.5f}" for v in states[k, car])])
+                        w.writerow([s, kind, index, car, f"{t:.3f}",
+                                    *(f"{v:.5f}" for v in states[k, car])])
         tmp.replace(path)
 
     def _write_outcomes(self, ctx: BundleContext, path: Path) -> None:
         tmp = path.with_name(path.name + ".tmp")
         with open(tmp, "w", newline="") as f:
             w = csv.writer(f)
-            w.writerow(["scenario", "policy", "cost", "failure", "collided", "collision_time_s",
-                        "min_distance_m", "final_x_m", "final_y_m"])
+            w.writerow(["scenario", "kind", "index", "policy", "cost", "failure", "collided",
+                        "collision_time_s", "min_distance_m", "final_x_m", "final_y_m"])
             for policy in POLICY_FILES:
-                sim = ctx.simulations[policy]
-                for s in range(ctx.scenarios):
+                sim = ctx.all_simulations(policy)
+                for s, kind, index in ctx.labels():
                     t_hit = _first_true_time(np.asarray(sim["d_min"][s]) < 0, np.asarray(sim["time"][s]))
                     cost = float(sim["cost"][s])
-                    w.writerow([s, policy, f"{cost:.5f}", int(cost > ctx.task.failure_level),
+                    w.writerow([s, kind, index, policy, f"{cost:.5f}", int(cost > ctx.task.failure_level),
                                 int(bool(sim["collided"][s])), "" if t_hit is None else f"{t_hit:.1f}",
                                 f"{float(np.min(sim['d_min'][s])):.4f}",
                                 f"{float(sim['ego'][s, -1, 0]):.4f}", f"{float(sim['ego'][s, -1, 1]):.4f}"])
         tmp.replace(path)
 
     def readme(self, ctx: BundleContext) -> str:
+        sims = {p: ctx.all_simulations(p) for p in POLICY_FILES}
         rows = []
-        for s in range(ctx.scenarios):
-            cells = [f"{float(ctx.simulations[p]['cost'][s]):.3f}"
-                     f"{' (collides)' if bool(ctx.simulations[p]['collided'][s]) else ''}"
+        for s, kind, index in ctx.labels():
+            cells = [f"{float(sims[p]['cost'][s]):.3f}"
+                     f"{' (collides)' if bool(sims[p]['collided'][s]) else ''}"
                      for p in POLICY_FILES]
-            rows.append(f"| {s} | {cells[0]} | {cells[1]} |")
+            rows.append(f"| {s} | {kind} | {index} | {cells[0]} | {cells[1]} |")
         table = "\n".join(rows)
+        n_cars = len(ctx.task.metadata["others_init"])
         rng, steps = depth_range(ctx.task), int(ctx.task.metadata["horizon"])
         horizon = car_policy_spec()["horizon_s"]
         return f"""
@@ -296,13 +357,26 @@ range ({rng['max_range_m']:g} m along each pixel's ray, `depth_range` in `policy
 the policy as no return, as in simulation. Hold the deadman as usual; the node sends the
 simulation's {steps} actions (the last at t = {horizon:g} s), then zero speed and steering.
 
-Other cars: `other_cars.csv` gives each scenario's two trajectories (track frame, m, s) to
-drive by hand, with a follow-the-carrot script, or to print as floor marks. They do not depend
-on the policy: the other cars drive them to the end even where the ego collides (the
-simulation stops its state there, not theirs). Predicted cost J
-(failure above {ctx.task.failure_level}) of each scenario (`predicted_outcomes.csv` has more):
+Scenarios: ids 0 to {ctx.scenarios - 1} are the predicted failure scenarios (kind
+`predicted_failure`, rows of `failures.parquet`), ids {ctx.scenarios} to
+{ctx.scenarios + ctx.prior_scenarios - 1} the fixed prior sample (kind `prior_sample`, rows of
+`prior_sample.parquet`). Run both policies on every scenario. Other cars: `other_cars.csv` gives
+each scenario's two trajectories (track frame, m, s) to drive by hand, with a follow-the-carrot
+script, or to print as floor marks. They do not depend on the policy: the other cars drive them
+to the end even where the ego collides (the simulation stops its state there, not theirs).
+Predicted cost J (failure above {ctx.task.failure_level}) of each scenario
+(`predicted_outcomes.csv` has more):
 
-| scenario | repaired | nominal |
-| --- | --- | --- |
+| scenario | kind | index | repaired | nominal |
+| --- | --- | --- | --- | --- |
 {table}
+
+## Scoring the runs at the lab
+
+`make car-analyze BUNDLE=<this folder> LOG=<log.csv>` (or `python -m hardware_export.car_analyze
+BUNDLE LOG [LOG ...] [--json OUT]`) scores each logged run with the simulator's rule, written in
+`{OUTCOME_RULE}`, and prints per scenario kind and policy the hardware failure rate with a 95%
+Clopper-Pearson interval next to the predicted rate on the same scenarios.
+
+{log_format(n_cars)}
 """
