@@ -17,9 +17,10 @@ MLFLOW_PORT ?= 5000
 RUN ?=
 BUNDLE ?=
 POSES ?=
+LOG ?=
 
 .PHONY: setup test experiment sweep study study-report bench mlflow-ui clean help
-.PHONY: export robotarium-analyze pretrain render docs-images docs-config
+.PHONY: export robotarium-analyze car-analyze pretrain render docs-images docs-config
 
 help:
 	@echo "make setup                      one virtual environment (.venv) with pinned dependencies"
@@ -34,6 +35,7 @@ help:
 	@echo "make study-report STUDY=<id>    rebuild a study's figures and tables from MLflow"
 	@echo "make export RUN=<run_id>        the hardware bundle bundles/<task>/<run_id>/ of a finished run"
 	@echo "make robotarium-analyze BUNDLE=bundles/search3v5/<run_id> POSES=poses_repaired_scenario0.npy   measured vs predicted"
+	@echo "make car-analyze BUNDLE=bundles/highway_car/<run_id> LOG=runs.csv   hardware vs predicted failure rates (LOG='a.csv b.csv': several)"
 	@echo "make pretrain TASK=highway      train a vision task's theta0 into envs/weights/<task>.npz (ARGS='--quick --out x.npz': a smoke run)"
 	@echo "make pretrain TASK=highway CHECK=1  retrain into a temporary file and compare with the shipped one"
 	@echo "make render TASK=highway        renders/<task>-seed<S>.png: what the policy sees (SEED=0)"
@@ -90,6 +92,10 @@ docs-config: setup
 robotarium-analyze: setup
 	@test -n "$(BUNDLE)" -a -n "$(POSES)" || { echo "usage: make robotarium-analyze BUNDLE=<bundle folder> POSES=<poses .npy>"; exit 2; }
 	$(PY) -m hardware_export.robotarium_analyze $(BUNDLE) $(POSES) $(ARGS)
+
+car-analyze: setup
+	@test -n "$(BUNDLE)" -a -n "$(LOG)" || { echo "usage: make car-analyze BUNDLE=<bundle folder> LOG=<pose log .csv>"; exit 2; }
+	$(PY) -m hardware_export.car_analyze $(BUNDLE) $(LOG) $(ARGS)
 
 bench: setup
 	$(PY) benchmarks/bench_powerflow.py
