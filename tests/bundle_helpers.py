@@ -1,7 +1,8 @@
-"""One tiny search3v5 run and its bundle, made once per test session and shared by the bundle tests.
+"""Tiny runs and their bundles (search3v5, highway_car), made once per test process and shared
+by the bundle tests.
 
-The bundle is written through the CLI (`python -m pipeline export`), so that path is exercised
-too. Test modules copy it before corrupting it.
+The search bundle is written through the CLI (`python -m pipeline export`), so that path is
+exercised too. Test modules copy a bundle before corrupting it.
 """
 
 from __future__ import annotations
@@ -44,6 +45,32 @@ def tiny_search_bundle() -> tuple[Path, Path, str]:
             os.environ["RADIUM_PROJECT_DIR"] = previous
     bundle = root / "bundles" / "search3v5" / result.run_id
     return result.run_dir, bundle, out.getvalue()
+
+
+TINY_CAR = ["executor=local", "method=r0", "rounds=1", "steps_per_round=1", "chains=2",
+            "quench_rounds=0", "evaluation.test_set_size=4", "tracking.enabled=false",
+            "output.progress=false", "output.views=false"]  # views: tests/test_views.py
+
+
+@functools.lru_cache(maxsize=None)
+def tiny_car_bundle() -> tuple[Path, Path]:
+    """(run_dir, bundle_dir) of a one-round highway_car run (method r0: no gradient compile)."""
+    from hardware_export import write_bundle
+    from pipeline.config import load_config
+    from pipeline.coordinator import run_experiment
+
+    root = Path(tempfile.mkdtemp(prefix="radium-car-bundle-tests-"))
+    atexit.register(shutil.rmtree, root, True)
+    previous = os.environ.get("RADIUM_PROJECT_DIR")
+    os.environ["RADIUM_PROJECT_DIR"] = str(root)
+    try:
+        result = run_experiment(load_config("highway_car", TINY_CAR), console=_quiet_console())
+    finally:
+        if previous is None:
+            os.environ.pop("RADIUM_PROJECT_DIR", None)
+        else:
+            os.environ["RADIUM_PROJECT_DIR"] = previous
+    return result.run_dir, write_bundle(result.run_dir, root / "bundles")
 
 
 def _quiet_console():

@@ -1,7 +1,8 @@
 """The highway_car bundle: policy.onnx against the JAX policy in ONNX Runtime, the scenario
 files, and the ROS 2 node's inference core, all without ROS.
 
-One tiny highway_car run (method r0: no gradient compile) is exported once per module.
+One tiny highway_car run (method r0: no gradient compile) is exported once per test process
+(bundle_helpers.tiny_car_bundle).
 """
 
 import ast
@@ -14,34 +15,22 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from hardware_export import BundleError, load_bundle, write_bundle
+from bundle_helpers import tiny_car_bundle
+from hardware_export import BundleError, load_bundle
 from hardware_export.car import PARITY_ATOL, car_policy_spec, observations
 from hardware_export.onnx_policy import build_car_policy_model, run_onnx
 
-TINY_CAR = ["executor=local", "method=r0", "rounds=1", "steps_per_round=1", "chains=2",
-            "quench_rounds=0", "evaluation.test_set_size=4", "tracking.enabled=false",
-            "output.progress=false", "output.views=false"]  # views: tests/test_views.py
-
 
 @pytest.fixture(scope="module")
-def car_bundle(tmp_path_factory):
-    from pipeline.config import load_config
-    from pipeline.coordinator import run_experiment
-
-    root = tmp_path_factory.mktemp("car")
-    mp = pytest.MonkeyPatch()
-    mp.setenv("RADIUM_PROJECT_DIR", str(root))
-    try:
-        result = run_experiment(load_config("highway_car", TINY_CAR))
-    finally:
-        mp.undo()
-    return load_bundle(write_bundle(result.run_dir, root / "bundles"))
+def car_bundle():
+    return load_bundle(tiny_car_bundle()[1])
 
 
 def test_bundle_lists_the_car_files(car_bundle):
     names = {f["path"] for f in car_bundle.manifest["files"]}
     assert {"policy.onnx", "policy_nominal.onnx", "policy.json", "other_cars.csv",
-            "predicted_outcomes.csv", "ros2_policy_node.py"} <= names
+            "predicted_outcomes.csv", "outcome_rule.json", "ros2_policy_node.py",
+            "prior_sample.parquet"} <= names
     assert car_bundle.manifest["target"] == "f1tenth_car"
     side = car_bundle.json("policy.json")
     assert [i["name"] for i in side["inputs"]] == ["depth", "ego_state", "progress"]
@@ -100,17 +89,22 @@ def test_scenario_and_outcome_files(car_bundle):
     with open(car_bundle.files["other_cars.csv"]) as fh:
         rows = list(csv.DictReader(fh))
     steps = car_bundle.failures["arrays"]["repaired.ego"].shape[1]
-    assert len(rows) == car_bundle.manifest["scenarios"] * 2 * (steps + 1)
+    n_fail, n_prior = car_bundle.manifest["scenarios"], car_bundle.manifest["prior_scenarios"]
+    assert n_prior == 20
+    assert len(rows) == (n_fail + n_prior) * 2 * (steps + 1)
     first = [r for r in rows if r["scenario"] == "0" and r["car"] == "0"]
     assert float(first[0]["time_s"]) == 0.0 and float(first[-1]["time_s"]) == pytest.approx(steps * 0.1)
-    assert float(first[0]["x_m"]) == pytest.approx(-3.5)  # spec 6: the first other car's start
+    assert float(first[0]["x_m"]) == pytest.approx(-3.5)  # the first other car's start
+    labels = {(int(r["scenario"]), r["kind"], int(r["index"])) for r in rows}
+    assert labels == ({(i, "predicted_failure", i) for i in range(n_fail)}
+                      | {(n_fail + i, "prior_sample", i) for i in range(n_prior)})
     # the other cars' own trajectories, whatever the ego does
     from envs import make_task
     from envs.highway.task import _config, others_trajectory
 
     cfg = _config("highway_car")
-    expected = np.stack([np.asarray(others_trajectory(cfg, jnp.asarray(phi)))
-                         for phi in car_bundle.failures["phi"]])
+    phis = np.concatenate([car_bundle.failures["phi"], car_bundle.prior["phi"]])
+    expected = np.stack([np.asarray(others_trajectory(cfg, jnp.asarray(phi))) for phi in phis])
     np.testing.assert_allclose(_csv_states(rows, *expected.shape[:3]), expected, atol=1e-5, rtol=0)
     assert car_bundle.json("policy.json")["steps"] == steps
     rng = car_bundle.json("policy.json")["depth_range"]
@@ -118,9 +112,54 @@ def test_scenario_and_outcome_files(car_bundle):
     assert rng["miss_value_m"] == 0.0 and np.shape(rng["depth_limit_m"]) == (12, 16)
     with open(car_bundle.files["predicted_outcomes.csv"]) as fh:
         outcomes = list(csv.DictReader(fh))
-    repaired = [o for o in outcomes if o["policy"] == "repaired"]
-    np.testing.assert_allclose([float(o["cost"]) for o in repaired],
-                               car_bundle.failures["arrays"]["repaired.cost"], rtol=1e-4)
+    assert len(outcomes) == 2 * (n_fail + n_prior)
+    level = car_bundle.manifest["failure_level"]
+    for policy in ("repaired", "nominal"):
+        mine = [o for o in outcomes if o["policy"] == policy]
+        assert [(int(o["scenario"]), o["kind"], int(o["index"])) for o in mine] == sorted(labels)
+        for kind, rows_of in (("predicted_failure", car_bundle.failures),
+                              ("prior_sample", car_bundle.prior)):
+            sim = rows_of["arrays"]
+            these = [o for o in mine if o["kind"] == kind]
+            np.testing.assert_allclose([float(o["cost"]) for o in these], sim[f"{policy}.cost"],
+                                       rtol=1e-4, atol=1e-5)
+            assert [int(o["failure"]) for o in these] == list((sim[f"{policy}.cost"] > level).astype(int))
+            assert [int(o["collided"]) for o in these] == list(sim[f"{policy}.collided"].astype(int))
+
+
+def test_the_prior_sample_is_reproducible_from_the_seed(car_bundle):
+    """prior_sample.parquet holds task.sample_phi under the documented fixed key of the run's
+    seed (not the run's test set); the README says how to draw it."""
+    from envs import make_task
+    from hardware_export.bundle import PRIOR_SAMPLE_STREAM, prior_sample
+    from radium_core.keys import init_keys
+
+    task = make_task("highway_car")
+    seed = car_bundle.manifest["seed"]
+    phis = car_bundle.prior["phi"]
+    np.testing.assert_array_equal(phis, prior_sample(task, seed, 20))
+    key = jax.random.fold_in(jax.random.PRNGKey(seed), PRIOR_SAMPLE_STREAM)
+    np.testing.assert_array_equal(phis, np.asarray(task.sample_phi(key, 20), np.float32))
+    test_set = np.asarray(task.sample_phi(init_keys(seed).test_set, 20), np.float32)
+    assert not np.allclose(phis, test_set)
+    assert not np.allclose(phis, prior_sample(task, seed + 1, 20))
+    readme = (car_bundle.path / "README.md").read_text()
+    assert car_bundle.manifest["prior_sample"]["draw"] in readme
+    assert f"fold_in(jax.random.PRNGKey({seed}), {PRIOR_SAMPLE_STREAM})" in readme
+
+
+def test_a_car_bundle_must_list_its_prior_sample(car_bundle, tmp_path):
+    import shutil
+
+    from hardware_export.atomic import write_json
+    from hardware_export.bundle import MANIFEST
+
+    copy = shutil.copytree(car_bundle.path, tmp_path / "b")
+    manifest = json.loads((copy / MANIFEST).read_text())
+    manifest["files"] = [f for f in manifest["files"] if f["path"] != "prior_sample.parquet"]
+    write_json(copy / MANIFEST, manifest)
+    with pytest.raises(BundleError, match=r"prior_sample\.parquet: present but not listed"):
+        load_bundle(copy)
 
 
 def _csv_states(rows, scenarios, times, cars):
