@@ -210,8 +210,9 @@ def test_changed_file_unlisted_from_manifest(copy, name):
 def test_every_target_declares_its_files():
     expected = bundle_module._expected_files
     assert expected(bundle_module.Path("b"), {"task": "highway_car", "target": "f1tenth_car"}) == (
-        "policy.parquet", "failures.parquet", "README.md", "policy.onnx", "policy_nominal.onnx",
-        "policy.json", "other_cars.csv", "predicted_outcomes.csv", "ros2_policy_node.py")
+        "policy.parquet", "failures.parquet", "README.md", "prior_sample.parquet", "policy.onnx",
+        "policy_nominal.onnx", "policy.json", "other_cars.csv", "predicted_outcomes.csv",
+        "outcome_rule.json", "ros2_policy_node.py")
     assert expected(bundle_module.Path("b"), {"task": "power14", "target": None}) == (
         "policy.parquet", "failures.parquet", "README.md")
 
