@@ -18,11 +18,12 @@ KEY_COLUMNS = ("scenario", "policy", "t")
 
 
 class LogError(ValueError):
-    """A log line that cannot be read or scored: path and 1-based line number in the message."""
+    """A log line that cannot be read or scored: path and 1-based line number in the message
+    (no line for a file that cannot be opened)."""
 
-    def __init__(self, path: str | Path, line: int, message: str):
-        super().__init__(f"{path}:{line}: {message}")
-        self.path, self.line = str(path), int(line)
+    def __init__(self, path: str | Path, line: int | None, message: str):
+        super().__init__(f"{path}:{line}: {message}" if line is not None else f"{path}: {message}")
+        self.path, self.line = str(path), line
 
 
 def pose_columns(n_cars: int) -> list[str]:
@@ -55,7 +56,7 @@ def read_car_log(path: str | Path, n_cars: int, scenarios: int,
     try:
         handle = open(path, newline="")
     except OSError as err:
-        raise LogError(path, 0, f"cannot open ({err.strerror})") from None
+        raise LogError(path, None, f"cannot open ({err.strerror})") from None
     with handle:
         reader = csv.reader(handle)
         try:

@@ -36,9 +36,8 @@ configure_jax(os.environ.get("RADIUM_JAX_CACHE_DIR") or ROOT / ".jax_cache")
 # local power14 reference runs (the same chains and steps); on a shared CI host the suite's CPU
 # time, not its wall time on an idle machine, sets how long it takes.
 SEPARATE_RAY_MODULES: tuple[str, ...] = ()
-# modules that share a per-process cached fixture (bundle_helpers.tiny_search_bundle: a search3v5
-# run and its export, 30-45 s; bundle_helpers.tiny_car_bundle: a highway_car run and its export)
-# run on one worker, so each is built once
+# modules that share a per-process cached fixture (bundle_helpers.tiny_search_bundle and
+# tiny_car_bundle: a tiny run and its export) run on one worker, so each is built once
 SHARED_FIXTURE_GROUPS = {"test_bundle_manifest": "search-bundle", "test_robotarium_bundle": "search-bundle",
                          "test_car_bundle": "car-bundle", "test_car_analyze": "car-bundle"}
 

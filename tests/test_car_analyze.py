@@ -189,7 +189,11 @@ def test_a_malformed_log_is_named_by_file_and_line(car_bundle, tmp_path, capsys,
 
 
 def test_an_empty_log_is_refused(car_bundle, tmp_path, capsys):
-    """An empty file and a log with no data rows get the error line, not an empty report."""
+    """A missing file, an empty file and a log with no data rows get the error line, not an
+    empty report."""
+    missing = tmp_path / "missing.csv"
+    assert main([str(car_bundle.path), str(missing)]) == 2
+    assert capsys.readouterr().err.startswith(f"error: {missing}: cannot open")
     empty = tmp_path / "empty.csv"
     empty.write_text("")
     assert main([str(car_bundle.path), str(empty)]) == 2
