@@ -1,8 +1,9 @@
 """The study's report, built from the runs in MLflow: comparison and convergence figures, tables.
 
 Reads every cell of every sweep of a study back from MLflow (final test metrics, the per-round
-test p99, the failure set artifact), normalises costs per task as the paper does (spec §5),
-measures rollout times with and without reverse-mode AD, and writes docs/results/ + results.md.
+test p99, the failure set artifact), normalises costs per task as the paper does (Sec. VI-D),
+measures rollout times with and without reverse-mode AD, and writes the figures, CSV tables and
+a generated report.md into the output folder (docs/results/ by default).
 """
 
 from __future__ import annotations
@@ -18,7 +19,7 @@ from pipeline.sweep import mean_pm_std
 
 METHOD_ORDER = ("l2c", "r0", "gd_r", "gd_a", "r1")  # gradient-free | gradient-based (paper)
 GRADIENT_FREE = ("l2c", "r0")
-METHOD_LABELS = {"l2c": "L2C", "r0": "R0", "gd_r": "GD_r", "gd_a": "GD_a", "r1": "R1"}
+METHOD_LABELS = {"l2c": "L2C", "r0": "R0", "gd_r": "GD_r", "gd_a": "GD_a", "r1": "R1", "theta0": "θ0"}
 RUNTIME_TASKS = ("power14", "power57", "formation5", "formation10", "search3v5", "search6v10",
                  "search12v20")
 # The paper's runtime table (s, mean over 100 trials; Threadripper 3990X, non-vision tasks).
@@ -27,19 +28,25 @@ PAPER_RUNTIME = {"power14": (0.00122, 0.00165), "power57": (0.0107, 0.0136),
                  "search3v5": (0.00147, 0.00358), "search12v20": (0.00461, 0.0107)}
 FINAL_METRICS = {"failure_rate": "final/repaired/failure_rate",
                  "mean_cost": "final/repaired/mean_cost", "p99_cost": "final/repaired/p99_cost"}
+INITIAL_METRICS = {"failure_rate": "final/initial/failure_rate",
+                   "mean_cost": "final/initial/mean_cost", "p99_cost": "final/initial/p99_cost"}
+THETA0 = "theta0"  # the table's row of the initial policy (the same for every method of a seed)
+VISION_TASKS = ("highway", "highway_car", "intersection", "drone_static", "drone_dynamic",
+                "grasp_box", "grasp_mug")
+V4_TASKS = ("highway", "intersection", "drone_static")  # where the paper's R1 beats theta0
 CONVERGENCE_METRIC = "test/p99_cost"
 ZERO_FAILURE_RATE = 1e-3  # plotted in place of 0 on the log axis (the paper's plots do the same)
 
 
 def normaliser(values_max: float, values_min: float):
-    """(v - m) / (M - m) with M the max and m = min - 0.1 |min| (spec §5)."""
+    """(v - m) / (M - m) with M the max and m = min - 0.1 |min| (the paper's Sec. VI-D)."""
     m = values_min - 0.1 * abs(values_min)
     span = max(values_max - m, 1e-12)
     return lambda v: (np.asarray(v, float) - m) / span
 
 
 def task_normaliser(rows: list[dict]):
-    """The normaliser of one task's table (spec §5): M = the largest final p99 cost of any of its
+    """The normaliser of one task's table (Sec. VI-D): M = the largest final p99 cost of any of its
     runs, m from the smallest final mean cost. The convergence figure uses it too, so both read
     on one scale (its round-0 points may lie above 1)."""
     return normaliser(max(r["p99_cost"] for r in rows), min(r["mean_cost"] for r in rows))
@@ -79,6 +86,8 @@ def collect_cells(study: dict, client) -> list[dict[str, Any]]:
                 "task": task, "method": run.data.tags["method"], "seed": int(run.data.tags["seed"]),
                 "mlflow_run_id": run.info.run_id,
                 **{k: run.data.metrics[v] for k, v in FINAL_METRICS.items()},
+                **{f"initial_{k}": run.data.metrics[v] for k, v in INITIAL_METRICS.items()
+                   if v in run.data.metrics},
                 "p99_history": sorted((m.step, m.value) for m in history),
                 "failure_phis": failures["phi"], "failure_costs": failures["cost"]})
     return rows
@@ -148,7 +157,76 @@ def summarise(cells: list[dict], tasks, methods) -> list[dict]:
                 # one seed has no spread: NaN ("n/a" in the tables), not 0
                 out[f"{key}_std"] = float(values.std(ddof=1)) if len(values) > 1 else float("nan")
             table.append(out)
+        theta0 = theta0_row(task_name, rows)
+        if theta0 is not None:
+            table.append(theta0)
     return table
+
+
+def theta0_row(task_name: str, rows: list[dict]) -> dict | None:
+    """The initial policy's row: its test metrics per seed (every method of a seed starts from
+    the same theta0 and test set), mean and std over seeds."""
+    per_seed = {}
+    for r in rows:
+        if "initial_failure_rate" in r:
+            per_seed.setdefault(r["seed"], r)
+    if not per_seed:
+        return None
+    out: dict[str, Any] = {"task": task_name, "method": THETA0, "seeds": len(per_seed)}
+    for key in ("failure_rate", "mean_cost", "p99_cost"):
+        values = np.array([r[f"initial_{key}"] for r in per_seed.values()], float)
+        out[f"{key}_mean"] = float(values.mean())
+        out[f"{key}_std"] = float(values.std(ddof=1)) if len(values) > 1 else float("nan")
+    return out
+
+
+def paired_differences(cells: list[dict], task: str, left: str, right: str) -> list[float]:
+    """Per seed, failure rate of `left` minus that of `right` (theta0: the initial policy's)."""
+    def rates(method):
+        if method == THETA0:
+            return {c["seed"]: c["initial_failure_rate"] for c in cells
+                    if c["task"] == task and "initial_failure_rate" in c}
+        return {c["seed"]: c["failure_rate"] for c in cells if c["task"] == task and c["method"] == method}
+
+    a, b = rates(left), rates(right)
+    return [float(a[s] - b[s]) for s in sorted(set(a) & set(b))]
+
+
+def vision_orderings(cells: list[dict]) -> list[dict]:
+    """The paper's vision claims per task, each with the paired per-seed differences:
+    V1 R1 and R0 fail less than theta0; V2 R1 has the lowest failure rate of the five methods;
+    V3 GD_a is no better than L2C; V4 R1 fails less than theta0 (highway, intersection,
+    drone_static). holds / fails / tie from the mean over seeds."""
+    out = []
+    for task in dict.fromkeys(c["task"] for c in cells if c["task"] in VISION_TASKS):
+        mine = [c for c in cells if c["task"] == task]
+        mean = {m: float(np.mean([c["failure_rate"] for c in mine if c["method"] == m]))
+                for m in dict.fromkeys(c["method"] for c in mine)}
+        initial = [c["initial_failure_rate"] for c in mine if "initial_failure_rate" in c]
+        if initial:
+            mean[THETA0] = float(np.mean(initial))
+
+        def claim(name, left, right, holds, tie):
+            diffs = paired_differences(cells, task, left, right)
+            out.append({"task": task, "claim": name, "left": mean[left], "right": mean[right],
+                        "verdict": "tie" if tie else "holds" if holds else "fails",
+                        "paired_differences": " ".join(f"{d:+.3f}" for d in diffs)})
+
+        for m in ("r1", "r0"):
+            if m in mean and THETA0 in mean:
+                claim(f"V1: {METHOD_LABELS[m]} < theta0", m, THETA0, mean[m] < mean[THETA0],
+                      mean[m] == mean[THETA0])
+        others = [m for m in METHOD_ORDER if m in mean and m != "r1"]
+        if "r1" in mean and others:
+            best_other = min(others, key=lambda m: mean[m])
+            claim(f"V2: R1 best (vs {METHOD_LABELS[best_other]})", "r1", best_other,
+                  mean["r1"] < mean[best_other], mean["r1"] == mean[best_other])
+        if "gd_a" in mean and "l2c" in mean:
+            claim("V3: GD_a no better than L2C", "gd_a", "l2c", mean["gd_a"] > mean["l2c"],
+                  mean["gd_a"] == mean["l2c"])
+        if task in V4_TASKS and "r1" in mean and THETA0 in mean:
+            claim("V4: R1 < theta0", "r1", THETA0, mean["r1"] < mean[THETA0], mean["r1"] == mean[THETA0])
+    return out
 
 
 def orderings(table: list[dict]) -> list[dict]:
@@ -211,40 +289,44 @@ def write_report(folder: Path, out_dir: Path | None = None, tracker=None, consol
     client = open_client(study["tracking_uri"])
     cells = collect_cells(study, client)
     table = summarise(cells, tasks, plan["methods"])
-    claims = orderings(table)
+    claims = orderings([r for r in table if r["method"] != THETA0])
+    vision_claims = vision_orderings(cells)
     runtimes = measure_runtimes(runtime_tasks, trials=runtime_trials) if runtime_trials else []
     out_dir.mkdir(parents=True, exist_ok=True)
     figures = [comparison_figure(cells, tasks, out_dir / "comparison.png"),
                convergence_figure(cells, tasks, out_dir / "convergence.png")]
     for name, rows in (("results.csv", table), ("cells.csv", [_cell_row(c) for c in cells]),
-                       ("orderings.csv", claims), ("runtime.csv", runtimes)):
+                       ("orderings.csv", claims), ("runtime.csv", runtimes),
+                       *((("vision_orderings.csv", vision_claims),) if vision_claims else ())):
         with atomic_path(out_dir / name) as tmp:
             pd.DataFrame(rows).to_csv(tmp, index=False)
     write_json(out_dir / "study.json", {k: v for k, v in study.items()})
-    markdown = render_markdown(study, table, claims, runtimes, out_dir)
-    with atomic_path(out_dir.parent / "results.md") as tmp:
+    markdown = render_markdown(study, table, claims, runtimes, out_dir, vision_claims)
+    with atomic_path(out_dir / "report.md") as tmp:
         tmp.write_text(markdown)
     if tracker is not None:
         tracker.log_metrics({f"{r['task']}/{r['method']}/{k}": r[k] for r in table
                              for k in ("failure_rate_mean", "mean_cost_mean", "p99_cost_mean")})
         tracker.log_artifacts(out_dir)
     if console is not None:
-        console.print(f"report: {out_dir.parent / 'results.md'} ({', '.join(f.name for f in figures)})")
+        console.print(f"report: {out_dir / 'report.md'} ({', '.join(f.name for f in figures)})")
     return out_dir
 
 
 def _pm(row: dict, key: str, digits: int = 3) -> str:
+    """mean ± std of `key`, or n/a where the row has no such figure (theta0's diversity)."""
+    if f"{key}_mean" not in row:
+        return "n/a"
     return mean_pm_std(row, key, digits)
 
 
-def render_markdown(study: dict, table, claims, runtimes, out_dir: Path) -> str:
+def render_markdown(study: dict, table, claims, runtimes, out_dir: Path, vision_claims=()) -> str:
     plan, machine = study["plan"], study.get("machine", {})
-    rel = out_dir.name
+    rel = "."
     lines = [
-        "# Results: the comparison study on the non-vision tasks",
+        "# Results: the comparison study",
         "",
-        "Generated by `pipeline/study_report.py` from the runs in MLflow; do not edit by hand "
-        "(notes below come from `docs/results_notes.md`).",
+        "Generated by `pipeline/study_report.py` from the runs in MLflow; do not edit by hand.",
         "",
         f"- Made with: `make study PROFILE={plan['profile']}` (study `{study['study_id']}`, "
         f"MLflow experiment `radium-study`, run `{study.get('mlflow_run_id')}`); "
@@ -270,7 +352,7 @@ def render_markdown(study: dict, table, claims, runtimes, out_dir: Path) -> str:
         f"![comparison]({rel}/comparison.png)",
         "",
         "Costs are normalised per task as (v − m)/(M − m), M = the largest p99 test cost of any "
-        "run, m = the smallest mean test cost − 10 % of its magnitude (spec §5). A failure rate "
+        "run, m = the smallest mean test cost − 10 % of its magnitude (Sec. VI-D). A failure rate "
         f"of 0 is drawn at {ZERO_FAILURE_RATE:g}.",
         "",
         "## Convergence",
@@ -300,6 +382,16 @@ def render_markdown(study: dict, table, claims, runtimes, out_dir: Path) -> str:
           f"{'tie' if c.get('tie') else 'yes' if c['holds'] else '**no**'} |" for c in claims],
         "",
     ]
+    if vision_claims:
+        lines += [
+            "## The paper's vision orderings (mean test failure rate, paired per-seed differences)",
+            "",
+            "| task | claim | left | right | verdict | left − right per seed |",
+            "|---|---|---|---|---|---|",
+            *[f"| {c['task']} | {c['claim']} | {c['left']:.3f} | {c['right']:.3f} | {c['verdict']} "
+              f"| {c['paired_differences']} |" for c in vision_claims],
+            "",
+        ]
     if runtimes:
         lines += [
             "## Rollout time, with and without reverse-mode AD",
@@ -316,7 +408,4 @@ def render_markdown(study: dict, table, claims, runtimes, out_dir: Path) -> str:
               f"| {'' if r['paper_with_ad_s'] is None else r['paper_with_ad_s']} |" for r in runtimes],
             "",
         ]
-    notes = out_dir.parent / "results_notes.md"
-    if notes.exists():
-        lines += ["## Notes", "", notes.read_text().strip(), ""]
     return "\n".join(lines)

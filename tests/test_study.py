@@ -144,8 +144,10 @@ def test_smoke_study_end_to_end(ray_cluster, isolated_project):
     results = pd.read_csv(out / "results.csv")
     assert results.loc[0, "seeds"] == 2
     assert 0.0 <= results.loc[0, "p99_cost_normalised_mean"] <= 1.0
-    page = (out.parent / "results.md").read_text()
-    assert "![comparison](results/comparison.png)" in page and "| power14 | R1 |" in page
+    page = (out / "report.md").read_text()
+    assert "![comparison](./comparison.png)" in page and "| power14 | R1 |" in page
+    assert "| power14 | θ0 |" in page  # the initial policy's row
+    assert not (out.parent / "results.md").exists()  # the hand-written docs page is never overwritten
 
     # going on with the same study runs only what it lacks (nothing here), in the same MLflow run
     again = run_study(plan, report=False, study_id=record["study_id"])
@@ -245,3 +247,25 @@ def test_convergence_figure_reads_on_the_table_scale(tmp_path, monkeypatch):
     np.testing.assert_allclose(lines[figures.METHOD_LABELS["r1"]][-1], np.mean(norm(np.array([6.0, 8.0]))))
     np.testing.assert_allclose(lines[figures.METHOD_LABELS["gd_r"]][-1], norm(4.0))
     assert lines[figures.METHOD_LABELS["gd_r"]][0] > 1  # round 0 above the table's worst final p99
+
+
+def test_vision_orderings_pair_seeds_and_name_the_verdict():
+    from pipeline.study_report import theta0_row, vision_orderings
+
+    def cell(method, seed, rate, initial):
+        return {"task": "highway", "method": method, "seed": seed, "failure_rate": rate,
+                "initial_failure_rate": initial, "initial_mean_cost": 1.0, "initial_p99_cost": 2.0}
+
+    rates = {"r1": (0.10, 0.20), "r0": (0.40, 0.50), "gd_a": (0.30, 0.30), "gd_r": (0.25, 0.25),
+             "l2c": (0.30, 0.30)}
+    cells = [cell(m, s, r[s], (0.3, 0.4)[s]) for m, r in rates.items() for s in (0, 1)]
+    claims = {c["claim"]: c for c in vision_orderings(cells)}
+    assert claims["V1: R1 < theta0"]["verdict"] == "holds"
+    assert claims["V1: R1 < theta0"]["paired_differences"] == "-0.200 -0.200"
+    assert claims["V1: R0 < theta0"]["verdict"] == "fails"  # 0.45 against 0.35
+    assert claims["V2: R1 best (vs GD_r)"]["verdict"] == "holds"
+    assert claims["V3: GD_a no better than L2C"]["verdict"] == "tie"
+    assert claims["V4: R1 < theta0"]["verdict"] == "holds"
+    row = theta0_row("highway", cells)
+    assert row["failure_rate_mean"] == pytest.approx(0.35) and row["seeds"] == 2
+    assert vision_orderings([dict(c, task="power14") for c in cells]) == []  # not a vision task
