@@ -2,7 +2,8 @@
 
 An executor holds both populations' chains and advances one population per call; what goes in
 and comes out are small numpy arrays, so a distributed executor (Ray actors holding chain
-subsets) slots in behind the same four methods without touching radium_core.
+subsets) slots in behind the same methods without touching radium_core. Its statistics (actor
+restarts, start-up timings) are part of the interface, so the coordinator reads them directly.
 """
 
 from __future__ import annotations
@@ -41,6 +42,11 @@ class PopulationResult:
 
 
 class ChainExecutor(Protocol):
+    # chain failures survived so far (actor restarts; 0 for an executor that cannot lose chains)
+    restarts: int
+    # what the last set_populations spent starting up: seconds, counts and 0/1 flags by name
+    startup: dict[str, float]
+
     def set_populations(self, thetas: np.ndarray, phis: np.ndarray, state_round: int = 0) -> None:
         """Place (or re-seed) all chains at these positions: the state after round `state_round`."""
 
@@ -173,11 +179,15 @@ class LocalExecutor:
         self._updates: dict = {}  # compiled for the current shapes by set_populations
         self._positions: dict[str, np.ndarray] = {}
         self._kernel_thread = None  # runs submitted updates, so that each one's time is its own
+        self.restarts = 0  # in-process chains are never lost
+        self.startup: dict[str, float] = {}
 
     def set_populations(self, thetas: np.ndarray, phis: np.ndarray, state_round: int = 0) -> None:
+        start = time.perf_counter()
         self._positions = {"repair": np.asarray(thetas, np.float32),
                            "predict": np.asarray(phis, np.float32)}
         self._compile(self._positions["repair"], self._positions["predict"])
+        self.startup = {"compile_seconds": time.perf_counter() - start}
 
     def _compile(self, thetas: np.ndarray, phis: np.ndarray) -> None:
         """AOT-compile both populations' updates for these shapes, side by side (pipeline.compile)."""

@@ -148,7 +148,7 @@ def run_study(plan: StudyPlan, address: str | None = None, report: bool = True,
         parent.log_params({"profile": plan.profile, "methods": ",".join(plan.methods),
                            "seeds": ",".join(map(str, plan.seeds))})
         record = {"study_id": study_id, "plan": plan.to_dict(), "sweeps": {},
-                  "mlflow_run_id": getattr(parent, "run_id", None),
+                  "mlflow_run_id": parent.run_id,
                   "tracking_uri": tracking.uri or default_tracking_uri()}
     status = "FAILED"
     try:

@@ -15,7 +15,7 @@ import sys
 import threading
 import time
 from pathlib import Path
-from typing import Any, Callable, Iterator, Mapping
+from typing import Any, Callable, Iterator, Mapping, Protocol
 
 from pipeline.runtime import project_dir
 
@@ -29,7 +29,7 @@ def open_client(uri: str):
 
     Why: opening an SQLite store creates and migrates its tables, and two processes doing that at
     once (two `make experiment` on a fresh checkout) leave the database half-migrated for good:
-    every later open fails (4 of 4 simultaneous first opens did, 2026-12-21)."""
+    every later open fails (test_first_opens_of_a_fresh_sqlite_store_at_once_leave_it_usable)."""
     from mlflow.tracking import MlflowClient
 
     prefix = "sqlite:///"
@@ -72,11 +72,35 @@ def _uninterrupted(method: Callable) -> Callable:
     return wrapper
 
 
+class Tracker(Protocol):
+    """What the coordinator logs through: one run's params, metrics per step, tags and artifacts."""
+
+    uri: str | None  # the tracking store (None: nothing is stored)
+    experiment_id: str | None
+    run_id: str | None
+    # True when a resumed run's tracker holds nothing of its earlier sessions (it logs them again)
+    starts_empty: bool
+
+    def log_params(self, params: Mapping[str, Any]) -> None: ...
+    def log_metrics(self, metrics: Mapping[str, float], step: int | None = None) -> None: ...
+    def set_tags(self, tags: Mapping[str, str]) -> None: ...
+    def log_artifacts(self, folder: Path) -> None: ...
+    def end(self, status: str = "FINISHED") -> None: ...
+    def last_step(self, key: str) -> int: ...
+
+
+def experiment_name(config) -> str:
+    """The MLflow experiment of a run of `config` (tracking.experiment, default radium-<task>)."""
+    return config.tracking.experiment or f"radium-{config.task}"
+
+
 class NullTracker:
     """Tracking switched off (tracking.enabled=false): every call is a no-op."""
 
+    uri: str | None = None
     run_id: str | None = None
     experiment_id: str | None = None
+    starts_empty = False  # nothing to log again: nothing is kept
 
     def log_params(self, params: Mapping[str, Any]) -> None: ...
     def log_metrics(self, metrics: Mapping[str, float], step: int | None = None) -> None: ...
@@ -104,6 +128,8 @@ def _loggable(metrics: Mapping[str, float], step: int | None) -> Iterator[tuple[
 class MlflowTracker:
     """One MLflow run, written through MlflowClient (no global fluent state)."""
 
+    starts_empty = False  # a resumed run continues its MLflow run, which keeps what it logged
+
     @_uninterrupted
     def __init__(self, uri: str | None, experiment: str, run_name: str, tags: Mapping[str, str],
                  resume_run_id: str | None = None, parent_run_id: str | None = None):
@@ -121,6 +147,11 @@ class MlflowTracker:
                                   f"({err}); pass tracking.enabled=false to resume without it, or "
                                   f"tracking.uri=<the store it was logged to>") from None
             self.experiment_id, self.run_id = run.info.experiment_id, resume_run_id
+            previous = run.info.status
+            if previous == "RUNNING":  # its driver was killed before it could end the run
+                self._client.set_terminated(resume_run_id, status="KILLED")
+                previous = "KILLED"
+            self._client.set_tag(resume_run_id, "radium.previous_session", previous)
             self._client.update_run(resume_run_id, status="RUNNING")
             return
         exp = self._client.get_experiment_by_name(experiment)
@@ -251,7 +282,7 @@ def _param_text(value: Any) -> str:
 
 def make_tracker(enabled: bool, uri: str | None, experiment: str, run_name: str,
                  tags: Mapping[str, str], resume_run_id: str | None = None,
-                 parent_run_id: str | None = None):
+                 parent_run_id: str | None = None) -> Tracker:
     if not enabled:
         return NullTracker()
     return MlflowTracker(uri, experiment, run_name, tags, resume_run_id=resume_run_id,
