@@ -391,7 +391,8 @@ def parse_override(text: str) -> tuple[str, Any]:
     return key, value
 
 
-def _set_dotted(data: dict[str, Any], key: str, value: Any) -> None:
+def set_dotted(data: dict[str, Any], key: str, value: Any) -> None:
+    """Set data[a][b][c] = value for key "a.b.c", making the sections it needs."""
     parts = key.split(".")
     node = data
     for part in parts[:-1]:
@@ -433,7 +434,7 @@ def load_config(task: str, overrides: list[str] | tuple[str, ...] = (),
             raise ConfigError(f"{text!r}: task {value!r} has its own settings in "
                               f"{config_path(str(value)).name}, and this run would take {file.name}'s; "
                               f"run it by its name (make experiment TASK={value})")
-        _set_dotted(data, key, value)
+        set_dotted(data, key, value)
     return _build(ExperimentConfig, data).validate()
 
 

@@ -14,6 +14,8 @@ import numpy as np
 from hardware_export.atomic import atomic_path, write_json
 from hardware_export.parquet import write_failure_set, write_policy
 from hardware_export.provenance import git_revision, versions
+from pipeline.run_state import RunOutcome, RunState
+from pipeline.tracking import Tracker, experiment_name
 from radium_core.evaluation import repair_verdict
 
 # What the failure set's counts are, for a reader of summary.json who compares them with the
@@ -34,32 +36,32 @@ def _mean_pairwise_distance(x: np.ndarray) -> float:
     return float(d[np.triu_indices(x.shape[0], 1)].mean())
 
 
-def write_run_outputs(*, run_dir: Path, run_id: str, config, task, method, initial, repaired,
-                      final_theta, best_chain, phis, phi_logdensity, failure_costs, history,
-                      wall_time, tracker, experiment, resumed_from=None,
-                      timing=None, git: str | None = None, git_resumed: str | None = None,
-                      step_sizes: dict[str, Any] | None = None) -> dict[str, Any]:
-    """git: the code revision the run started with (read at its start: commits made while it
-    runs are not its code); git_resumed: the revision a resumed run continued with;
-    step_sizes: pipeline.tuning.StepSizes.summary of the run's last round."""
+def write_run_outputs(state: RunState, outcome: RunOutcome, tracker: Tracker) -> dict[str, Any]:
+    """The run folder's files for the finished run `state` (its final checkpoint) with `outcome`;
+    returns the summary, which names the MLflow run `tracker` logs to."""
     import pandas as pd
 
+    config, task, method, checkpoint = state.config, state.task, state.method, state.checkpoint
+    run_dir, run_id = state.run_dir, state.run_id
+    initial, repaired, phis = checkpoint.initial, checkpoint.repaired, checkpoint.phis
+    best_chain, failure_costs = checkpoint.best_chain, outcome.failure_costs
     run_dir.mkdir(parents=True, exist_ok=True)
     provenance = {"task": task.name, "run_id": run_id, "method": config.method,
-                  "seed": config.seed, "git": git or git_revision() or "unknown"}
-    write_policy(run_dir / "policy.parquet", final_theta, task.theta_blocks,
+                  "seed": config.seed, "git": outcome.git or git_revision() or "unknown"}
+    write_policy(run_dir / "policy.parquet", outcome.final_theta, task.theta_blocks,
                  {**provenance, "chain": best_chain, "test_metrics": repaired})
+    phi_logdensity = checkpoint.phi_logdensity
     if not method.predict:  # the failures are prior draws: no failure log-density was computed
         phi_logdensity = np.full(phis.shape[0], np.nan, np.float32)
     write_failure_set(run_dir / "failures.parquet", phis, failure_costs, phi_logdensity,
                       task.failure_level, task.phi_blocks, provenance)
     with atomic_path(run_dir / "rounds.csv") as tmp:
-        pd.DataFrame(history).to_csv(tmp, index=False)
+        pd.DataFrame(checkpoint.history).to_csv(tmp, index=False)
     summary = {
         "run_id": run_id, "task": task.name, "method": config.method, "seed": config.seed,
         "executor": config.executor, "failure_level": task.failure_level,
-        "wall_time_seconds": wall_time, "run_dir": str(run_dir),
-        "resumed_from_round": resumed_from, "timing": timing or {},
+        "wall_time_seconds": outcome.wall_time, "run_dir": str(run_dir),
+        "resumed_from_round": outcome.resumed_from, "timing": outcome.timing,
         "initial": initial, "repaired": repaired, "final_policy_chain": best_chain,
         "repair_verdict": (repair_verdict(initial, repaired) if method.repair else
                            {"verdict": "not_run", "initial_failure_rate": initial["failure_rate"],
@@ -71,11 +73,11 @@ def write_run_outputs(*, run_dir: Path, run_id: str, config, task, method, initi
                         "mean_cost": float(np.mean(failure_costs)),
                         "mean_pairwise_distance": _mean_pairwise_distance(phis),
                         "meaning": FAILURE_SET_MEANING},
-        "step_sizes": step_sizes or {},
+        "step_sizes": outcome.step_sizes,
         "config": config.to_dict(), "method_flags": method._asdict(),
-        "mlflow": {"tracking_uri": getattr(tracker, "uri", None), "experiment": experiment,
+        "mlflow": {"tracking_uri": tracker.uri, "experiment": experiment_name(config),
                    "experiment_id": tracker.experiment_id, "run_id": tracker.run_id},
-        "versions": versions(), "git": provenance["git"], "git_resumed": git_resumed,
+        "versions": versions(), "git": provenance["git"], "git_resumed": outcome.git_resumed,
         "files": ["policy.parquet", "failures.parquet", "rounds.csv", "checkpoint.npz", "summary.json"],
     }
     write_json(run_dir / "summary.json", summary)

@@ -286,10 +286,11 @@ def test_a_failure_while_drawing_the_views_leaves_a_run_that_resumes(isolated_pr
 
 
 @pytest.mark.parametrize("interrupt_at", ["initial evaluation", "round 2"])
-def test_ctrl_c_says_whether_there_is_a_run_to_resume(isolated_project, monkeypatch, capsys,
-                                                       interrupt_at):
-    """Before the first checkpoint there is nothing to resume, and the CLI says so instead of a
-    RESUME= hint for a run folder without a checkpoint; after it, the hint names the run."""
+def test_ctrl_c_names_the_run_to_resume(isolated_project, monkeypatch, capsys, interrupt_at):
+    """The run id, folder and checkpoint exist before anything compiles, so a Ctrl-C at any point
+    after set-up names the run to resume; one stopped in its initial evaluation starts over from
+    round 0 with the same run id and ends as an uninterrupted run does."""
+    from pipeline.coordinator import resume_experiment
     from pipeline.evaluator import PolicyEvaluator
     from toy_task import register_toy_task
 
@@ -306,10 +307,13 @@ def test_ctrl_c_says_whether_there_is_a_run_to_resume(isolated_project, monkeypa
             "evaluation.test_every=1", "tracking.enabled=false", "output.export_bundle=false"]
     assert main(args) == 130
     err = capsys.readouterr().err
-    if interrupt_at == "initial evaluation":
-        assert "interrupted before the first checkpoint: nothing to resume" in err
-        assert "RESUME=" not in err
-    else:
-        (run_dir,) = (isolated_project / "runs" / "toy_quadratic").iterdir()
-        assert (f"interrupted after round 1; continue it with "
-                f"`make experiment TASK=toy_quadratic RESUME={run_dir.name}`") in err
+    (run_dir,) = (isolated_project / "runs" / "toy_quadratic").iterdir()
+    round_index = 0 if interrupt_at == "initial evaluation" else 1
+    assert (f"interrupted after round {round_index}; continue it with "
+            f"`make experiment TASK=toy_quadratic RESUME={run_dir.name}`") in err
+    monkeypatch.setattr(PolicyEvaluator, "costs", real_costs)
+    resumed = resume_experiment(run_dir.name, [])
+    assert resumed.run_id == run_dir.name and resumed.summary["resumed_from_round"] == round_index
+    import pandas as pd
+
+    assert list(pd.read_csv(run_dir / "rounds.csv")["round"]) == [1, 2, 3, 4]  # each round once
