@@ -146,6 +146,31 @@ def _end_tracker(tracker: Tracker, status: str) -> None:
               f"the checkpoint is intact and --resume marks it RUNNING again", file=sys.stderr)
 
 
+def _start_tracking(state: RunState, tracker: Tracker | None,
+                    resumed: bool) -> tuple[Tracker, bool]:
+    """The run's tracker (the given one, or its MLflow run: new, or the one its checkpoint names)
+    with the run's params logged where they are not yet; and whether it records the whole run."""
+    config, starts_over = state.config, state.before_round_0
+    # a run that starts over logged its params into the MLflow run its checkpoint names
+    new_mlflow_run = not resumed or (starts_over and state.checkpoint.mlflow_run_id is None)
+    tracker = tracker or make_tracker(
+        config.tracking.enabled, config.tracking.uri, experiment_name(config), state.run_id,
+        tags={"task": config.task, "method": config.method, "seed": str(config.seed),
+              "radium.run_id": state.run_id, "executor": config.executor},
+        resume_run_id=None if new_mlflow_run else state.checkpoint.mlflow_run_id)
+    state.checkpoint.mlflow_run_id = tracker.run_id
+    if starts_over:
+        state.save_before_round_0()  # now naming its MLflow run
+    # a sweep cell's recorder starts empty even when the cell resumes: it must record all of it
+    record_all = new_mlflow_run or tracker.starts_empty
+    if record_all:
+        tracker.log_params(_run_params(state))
+    if resumed:
+        tracker.set_tags({"resumed_from_round": str(state.checkpoint.round_index),
+                          "executor": config.executor})
+    return tracker, record_all
+
+
 def run_experiment(config: ExperimentConfig, run_id: str | None = None, console=None,
                    checkpoint: Checkpoint | None = None, tracker: Tracker | None = None) -> RunResult:
     """Run one experiment end to end and write runs/<task>/<run_id>/ (checkpointed every round).
@@ -168,23 +193,7 @@ def run_experiment(config: ExperimentConfig, run_id: str | None = None, console=
     code = provenance.git_revision() or "unknown"  # the code this process runs, read before any round
     status, executor = "FAILED", None
     try:
-        # a run that starts over logged its params into the MLflow run its checkpoint names
-        new_mlflow_run = not resumed or (starts_over and state.checkpoint.mlflow_run_id is None)
-        tracker = tracker or make_tracker(
-            config.tracking.enabled, config.tracking.uri, experiment_name(config), state.run_id,
-            tags={"task": config.task, "method": config.method, "seed": str(config.seed),
-                  "radium.run_id": state.run_id, "executor": config.executor},
-            resume_run_id=None if new_mlflow_run else state.checkpoint.mlflow_run_id)
-        state.checkpoint.mlflow_run_id = tracker.run_id
-        if starts_over:
-            state.save_before_round_0()  # now naming its MLflow run
-        # a sweep cell's recorder starts empty even when the cell resumes: it must record all of it
-        record_all = new_mlflow_run or tracker.starts_empty
-        if record_all:
-            tracker.log_params(_run_params(state))
-        if resumed:
-            tracker.set_tags({"resumed_from_round": str(state.checkpoint.round_index),
-                              "executor": config.executor})
+        tracker, record_all = _start_tracking(state, tracker, resumed)
         keys = init_keys(config.seed)
         test_phis = np.asarray(task.sample_phi(keys.test_set, config.evaluation.test_set_size),
                                np.float32)

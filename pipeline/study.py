@@ -16,6 +16,7 @@ from typing import Any, Sequence
 import yaml
 
 from pipeline.config import CONF_DIR, METHOD_NAMES, ConfigError
+from pipeline.resume import read_record, require_unchanged
 
 STUDY_FILE = CONF_DIR / "study.yaml"
 STUDY_EXPERIMENT = "radium-study"
@@ -127,14 +128,12 @@ def run_study(plan: StudyPlan, address: str | None = None, report: bool = True,
     tracking = load_config(plan.tasks[0]).tracking
     if study_id is not None:
         folder = study_dir(study_id)
-        if not (folder / "study.json").exists():
-            raise ConfigError(f"no study {study_id!r}: {folder / 'study.json'} does not exist")
-        record = json.loads((folder / "study.json").read_text())
+        record = read_record(folder / "study.json",
+                             f"no study {study_id!r}: {folder / 'study.json'} does not exist")
         old = record["plan"]
-        if (old["profile"], old["methods"], old["seeds"]) != (plan.profile, list(plan.methods),
-                                                               list(plan.seeds)):
-            raise ConfigError(f"study {study_id} ran profile {old['profile']}, methods "
-                              f"{old['methods']}, seeds {old['seeds']}: continue it with the same")
+        require_unchanged(f"study {study_id}", old, {"profile": plan.profile,
+                                                     "methods": list(plan.methods),
+                                                     "seeds": list(plan.seeds)})
         plan = StudyPlan(plan.profile, tuple(dict.fromkeys([*old["tasks"], *plan.tasks])),
                          plan.methods, plan.seeds, plan.overrides)
         record["plan"] = plan.to_dict()

@@ -24,6 +24,8 @@ from typing import Any, Sequence
 import numpy as np
 
 from pipeline.config import METHOD_NAMES, ConfigError, ExperimentConfig, load_config
+from pipeline.resume import read_record
+from pipeline.tracking import experiment_name
 
 TABLE_METRICS = ("failure_rate", "mean_cost", "p99_cost", "max_cost")
 PENDING_RECORDS = "unlogged"  # <sweep dir>/unlogged/<cell run id>.json: a finished cell's MLflow
@@ -98,7 +100,7 @@ def _log_cell(config: ExperimentConfig, run_id: str, summary: dict[str, Any], re
     from hardware_export.atomic import write_json
     from pipeline.tracking import MlflowTracker
 
-    experiment = config.tracking.experiment or f"radium-{config.task}"
+    experiment = experiment_name(config)
     child = MlflowTracker(config.tracking.uri, experiment, run_id,
                           tags={"task": config.task, "method": config.method,
                                 "seed": str(config.seed), "radium.run_id": run_id,
@@ -144,9 +146,7 @@ def load_sweep_record(task: str, sweep_id: str, runs_dir: str | None = None) -> 
 
     where = [f"output.runs_dir={runs_dir}"] if runs_dir else []
     path = run_dir_for(load_config(task, where), sweep_id) / "sweep.json"
-    if not path.exists():
-        raise ConfigError(f"--resume: no sweep {sweep_id!r} of task {task}: {path} does not exist")
-    record = json.loads(path.read_text())
+    record = read_record(path, f"--resume: no sweep {sweep_id!r} of task {task}: {path} does not exist")
     if record.get("task") != task:
         raise ConfigError(f"--resume: sweep {sweep_id} is of task {record.get('task')!r}, not {task!r}")
     return record
@@ -194,7 +194,7 @@ def run_sweep(task: str, methods: Sequence[str], seeds: Sequence[int],
     first = configs[0]
     sweep_id = resume or sweep_id or f"sweep-{new_run_id()}"
     sweep_dir = run_dir_for(first, sweep_id)
-    experiment = first.tracking.experiment or f"radium-{task}"
+    experiment = experiment_name(first)
     parent = make_tracker(first.tracking.enabled, first.tracking.uri, experiment, sweep_id,
                           tags={"task": task, "radium.sweep_id": sweep_id,
                                 "methods": ",".join(methods), "seeds": ",".join(map(str, seeds)),

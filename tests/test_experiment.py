@@ -317,3 +317,23 @@ def test_ctrl_c_names_the_run_to_resume(isolated_project, monkeypatch, capsys, i
     import pandas as pd
 
     assert list(pd.read_csv(run_dir / "rounds.csv")["round"]) == [1, 2, 3, 4]  # each round once
+
+
+def test_resuming_a_run_its_killed_driver_left_running_marks_it_killed_first(tmp_path):
+    """A driver killed outright (SIGKILL, a lost machine) cannot end its MLflow run: the run stays
+    RUNNING. Resuming it marks it KILLED (kept as the radium.previous_session tag), then RUNNING
+    again until the resumed run ends it."""
+    from pipeline.tracking import MlflowTracker
+
+    uri = f"sqlite:///{tmp_path / 'mlflow.db'}"
+    killed = MlflowTracker(uri, "killed", "run", {})  # never ended, as by a killed driver
+    client = MlflowClient(tracking_uri=uri)
+    resumed = MlflowTracker(uri, "killed", "run", {}, resume_run_id=killed.run_id)
+    run = client.get_run(killed.run_id)
+    assert run.info.status == "RUNNING" and run.data.tags["radium.previous_session"] == "KILLED"
+    resumed.end("FINISHED")
+    assert client.get_run(killed.run_id).info.status == "FINISHED"
+    interrupted = MlflowTracker(uri, "killed", "other", {})
+    interrupted.end("KILLED")  # a Ctrl-C ends its run KILLED itself
+    MlflowTracker(uri, "killed", "other", {}, resume_run_id=interrupted.run_id)
+    assert client.get_run(interrupted.run_id).data.tags["radium.previous_session"] == "KILLED"
