@@ -88,9 +88,8 @@ def with_jitted_cost_batch(problem):
 
     A population update evaluates its log-density twice (the sampler's init and its step), each
     a vmapped `cost_batch`; jit's trace cache serves the second evaluation, and the other
-    population's update too when both use the same object. The computation is the same (an inner
-    jit is inlined). Measured for highway_car at 2 chains: trace + lowering of the repair and
-    predict updates 15 s + 15 s -> 7.5 s + 5.8 s (r1), 5.0 s + 5.9 s -> 2.9 s + 1.2 s (r0).
+    population's update too when both use the same object, instead of tracing the simulator
+    again. The computation is the same (an inner jit is inlined).
     """
     import jax
 
