@@ -65,7 +65,8 @@ def test_mlflow_run_has_params_metrics_artifacts(small_run):
     run = client.get_run(mlflow_info["run_id"])
     assert run.info.status == "FINISHED"
     assert run.data.tags["repair_verdict"] == result.summary["repair_verdict"]["verdict"]
-    assert run.data.params["repair.step_size"] == "1e-06" and run.data.params["chains"] == "4"
+    assert run.data.params["repair.step_size"] == "auto" and run.data.params["chains"] == "4"
+    assert run.data.params["repair.initial_step_size"] == "1e-06"
     tau = client.get_metric_history(run.info.run_id, "tau")
     assert [m.step for m in tau] == [1, 2, 3, 4]
     assert len(client.get_metric_history(run.info.run_id, "test/failure_rate")) == 5  # round 0..4

@@ -46,11 +46,14 @@ def local_runs(project):
 
 
 def _numbers(tree, prefix=""):
-    """Flatten a summary part into {dotted key: number} (lists are indexed)."""
+    """Flatten a summary part into {dotted key: number} (lists are indexed; text such as the
+    failure set's `meaning` is left out)."""
     if isinstance(tree, dict):
         return {k: v for key, sub in tree.items() for k, v in _numbers(sub, f"{prefix}{key}.").items()}
     if isinstance(tree, (list, tuple)):
         return {k: v for i, sub in enumerate(tree) for k, v in _numbers(sub, f"{prefix}{i}.").items()}
+    if isinstance(tree, str):
+        return {}
     return {prefix.rstrip("."): tree}
 
 
@@ -58,7 +61,7 @@ def assert_same_run(got, want):
     np.testing.assert_allclose(got.final_theta, want.final_theta, rtol=RTOL, atol=ATOL)
     np.testing.assert_allclose(got.final_phis, want.final_phis, rtol=RTOL, atol=ATOL)
     assert got.summary["final_policy_chain"] == want.summary["final_policy_chain"]
-    for part in ("initial", "repaired", "failure_set"):
+    for part in ("initial", "repaired", "failure_set", "step_sizes"):
         g, w = _numbers(got.summary[part]), _numbers(want.summary[part])
         assert g.keys() == w.keys()
         for key in w:
