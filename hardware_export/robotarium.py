@@ -1,4 +1,5 @@
-"""The Robotarium target of a search3v5 bundle: main.py and the .npy files it drives.
+"""The Robotarium target of a search3v5 bundle: main.py and the .npy files it drives, for the
+predicted failure scenarios and a fixed prior sample of PRIOR_SAMPLE_SIZE i.i.d. scenarios.
 
 The task frame (arena centred at 0, metres, game seconds) maps to the Robotarium frame by a
 uniform scale that keeps every path `BOUNDARY_MARGIN` inside the 3.2 m x 2.0 m testbed
@@ -7,6 +8,8 @@ waypoint moves faster than `REFERENCE_SPEED_LIMIT`, leaving the rest of the robo
 the controller's feedback and the barrier certificates. Robots 0..ns-1 are the seekers, ns..
 the hiders of the chosen scenario. Each run starts from initial poses the Robotarium's own
 start-up reaches and drives a lead-in to its paths' starts (hardware_export.robotarium_start).
+Scenario ids follow BundleContext.labels(): the predicted failures, then the prior sample, so
+the lab runs both seeker choices on both kinds, as the paper's hardware comparison does.
 """
 
 from __future__ import annotations
@@ -19,7 +22,7 @@ from typing import Any
 
 import numpy as np
 
-from hardware_export.bundle import BundleContext, BundleFile
+from hardware_export.bundle import SCENARIO_KINDS, BundleContext, BundleFile
 from hardware_export.parquet import BundleError
 from hardware_export.robotarium_start import LEAD_IN_SETTLE_S, START_SEPARATION, plan_start
 
@@ -32,6 +35,8 @@ MAIN_TEMPLATE = Path(__file__).with_name("robotarium_main.py")
 SEEKERS_CHOICES = ("repaired", "nominal")   # the order of initial_poses.npy's first axis
 CONFIG_FILE = "robotarium.json"
 INITIAL_POSES_FILE = "initial_poses.npy"
+PRIOR_SAMPLE_SIZE = 20                # the paper's hardware sample: i.i.d. prior scenarios per bundle
+SEEKER_PATH_ATOL = 1e-6               # m: the seekers' paths must not depend on the scenario
 
 
 def poses_file_name(seekers: str, scenario: int) -> str:
@@ -52,6 +57,18 @@ def max_speed(times: np.ndarray, paths: np.ndarray) -> float:
     return float(np.max(step / dt))
 
 
+def seeker_paths(positions: np.ndarray, seekers: str) -> np.ndarray:
+    """(T, ns, 2) the seekers' path, shared by every scenario: main.py drives one seekers file
+    against each scenario's hiders, so a path that differs between scenarios is refused."""
+    positions = np.asarray(positions, np.float64)                    # (S, T, ns, 2)
+    err = float(np.max(np.abs(positions - positions[:1])))
+    if not err <= SEEKER_PATH_ATOL:
+        raise BundleError(f"seekers_{seekers}.npy: the {seekers} seekers' paths differ between "
+                          f"scenarios by {err:.3g} m (allowed {SEEKER_PATH_ATOL}): one seekers "
+                          "file cannot serve every scenario")
+    return positions[0]
+
+
 @dataclass
 class RobotariumTarget:
     """search3v5 on the Robotarium: a numpy-only main.py, its settings and the .npy paths it drives."""
@@ -59,6 +76,7 @@ class RobotariumTarget:
     name: str = "robotarium"
     files = ("main.py", "robotarium.json", "time.npy", "seekers_repaired.npy", "seekers_nominal.npy",
              "hiders.npy", INITIAL_POSES_FILE)
+    prior_sample_size = PRIOR_SAMPLE_SIZE   # a class attribute the tests set smaller
     units = {
         "time": ("s", "game time of each state"),
         "seeker_positions": ("m", "seeker positions (time, seeker, xy), task frame"),
@@ -75,13 +93,16 @@ class RobotariumTarget:
     }
 
     def plan(self, ctx: BundleContext) -> dict[str, Any]:
-        """Everything main.py needs, in the Robotarium frame: paths, times, initial poses."""
+        """Everything main.py needs, in the Robotarium frame: paths, times, initial poses, for
+        every scenario of ctx.labels() (the predicted failures, then the prior sample)."""
         meta = ctx.task.metadata
         scale = frame_scale(meta["arena_width_m"], meta["arena_height_m"])
-        game_times = ctx.simulations["repaired"]["time"][0].astype(np.float64)
-        seekers = {p: scale * ctx.simulations[p]["seeker_positions"][0].astype(np.float64)
-                   for p in ("repaired", "nominal")}                  # (T, ns, 2)
-        hiders = scale * ctx.simulations["repaired"]["hider_positions"].astype(np.float64)
+        sims = {p: ctx.all_simulations(p) for p in SEEKERS_CHOICES}
+        labels = ctx.labels()
+        game_times = sims["repaired"]["time"][0].astype(np.float64)
+        seekers = {p: scale * seeker_paths(sims[p]["seeker_positions"], p)
+                   for p in SEEKERS_CHOICES}                           # (T, ns, 2)
+        hiders = scale * sims["repaired"]["hider_positions"].astype(np.float64)  # (S, T, nh, 2)
         game_speed = max(max_speed(game_times, s) for s in seekers.values())
         game_speed = max(game_speed, max_speed(game_times, hiders))   # m/s, Robotarium frame
         time_scale = max(1.0, np.ceil(100 * game_speed / REFERENCE_SPEED_LIMIT) / 100)
@@ -97,17 +118,17 @@ class RobotariumTarget:
                  (everything[:, 1] > lo_y + 0.05) & (everything[:, 1] < hi_y - 0.05)
         if not inside.all():
             raise BundleError(f"{CONFIG_FILE}: a reference path leaves the Robotarium boundary")
-        costs = ctx.simulations["repaired"]["cost"]
-        default = int(np.argmax(costs))           # the scenario hardest for the repaired seekers
+        # the predicted failure hardest for the repaired seekers (failures come first in labels())
+        default = int(np.argmax(ctx.simulations["repaired"]["cost"]))
         arena_box = (-scale * meta["arena_width_m"] / 2, scale * meta["arena_width_m"] / 2,
                      -scale * meta["arena_height_m"] / 2, scale * meta["arena_height_m"] / 2)
         starts = {p: [plan_start(np.concatenate([seekers[p], hiders[k]], axis=1), arena_box,
                                  REFERENCE_SPEED_LIMIT, TIME_STEP)
-                      for k in range(ctx.scenarios)] for p in SEEKERS_CHOICES}
+                      for k in range(len(labels))] for p in SEEKERS_CHOICES}
         initial_poses = np.stack([np.stack([run["initial_poses"] for run in starts[p]])
                                   for p in SEEKERS_CHOICES])    # (choice, scenario, 3, robots)
         path_starts = []
-        for k in range(ctx.scenarios):
+        for k in range(len(labels)):
             p0 = np.concatenate([seekers["repaired"][0], hiders[k, 0]])
             d = np.linalg.norm(p0[:, None] - p0[None], axis=-1) + np.eye(len(p0)) * 1e9
             path_starts.append(float(d.min()))
@@ -115,7 +136,13 @@ class RobotariumTarget:
             "task": ctx.task.name, "run_id": ctx.summary["run_id"],
             "n_seekers": int(meta["n_seekers"]), "n_hiders": int(meta["n_hiders"]),
             "robots": "0..n_seekers-1 seekers, then the hiders",
-            "scenarios": ctx.scenarios, "default_scenario": default, "default_seekers": "repaired",
+            "scenarios": len(labels), "predicted_failures": ctx.scenarios,
+            "prior_scenarios": ctx.prior_scenarios,
+            "scenario_labels": [{"scenario": s, "kind": kind, "index": index}
+                                for s, kind, index in labels],
+            "scenario_kinds": {SCENARIO_KINDS[0]: "a row of failures.parquet",
+                               SCENARIO_KINDS[1]: "a row of prior_sample.parquet"},
+            "default_scenario": default, "default_seekers": "repaired",
             "seekers_choices": list(SEEKERS_CHOICES),
             "frame": {"scale": scale, "offset_m": [0.0, 0.0],
                       "task_to_robotarium": "p_robotarium = scale * p_task + offset",
@@ -150,9 +177,10 @@ class RobotariumTarget:
             },
             "sensing_radius_task_m": float(meta["sensing_radius_m"]),
             "min_path_start_separation_m": path_starts,
-            "predicted": {p: {"cost": ctx.simulations[p]["cost"].tolist(),
-                              "escaped": ctx.simulations[p]["escaped"].tolist()}
-                          for p in ("repaired", "nominal")},
+            "failure_level": float(ctx.task.failure_level),
+            "predicted": {p: {"cost": sims[p]["cost"].tolist(),
+                              "escaped": sims[p]["escaped"].tolist()}
+                          for p in SEEKERS_CHOICES},
             "poses_file": "poses_{seekers}_scenario{scenario}.npy",
             "lead_in_poses_file": "leadin_{seekers}_scenario{scenario}.npy",
         }
@@ -169,19 +197,21 @@ class RobotariumTarget:
         (folder / CONFIG_FILE).write_text(json.dumps(plan["config"], indent=2) + "\n")
         c = plan["config"]
         ns, nh, T = c["n_seekers"], c["n_hiders"], len(plan["arrays"]["time.npy"])
+        n, prior, total = c["predicted_failures"], c["prior_scenarios"], c["scenarios"]
         return [
             BundleFile("main.py", "the Robotarium script (numpy + rps only): drives seekers and "
                        "hiders along their paths, saves the measured poses"),
             BundleFile(CONFIG_FILE, "frame transform, time scaling, speeds, controller settings, "
-                       "default scenario and the simulation's predictions, read by main.py"),
+                       "each scenario's kind and index, the default scenario and both seeker "
+                       "choices' predicted outcomes, read by main.py"),
             BundleFile("time.npy", f"({T},) Robotarium time of each path sample, s"),
             BundleFile("seekers_repaired.npy", f"({T}, {ns}, 2) repaired seeker paths, Robotarium "
                        "frame, m"),
             BundleFile("seekers_nominal.npy", f"({T}, {ns}, 2) nominal (initial) seeker paths, "
                        "Robotarium frame, m"),
-            BundleFile("hiders.npy", f"({ctx.scenarios}, {T}, {nh}, 2) hider paths of every failure "
-                       "scenario, Robotarium frame, m"),
-            BundleFile(INITIAL_POSES_FILE, f"({len(SEEKERS_CHOICES)}, {ctx.scenarios}, 3, {ns + nh}) "
+            BundleFile("hiders.npy", f"({total}, {T}, {nh}, 2) hider paths of every scenario "
+                       f"({n} predicted failures, then {prior} prior sample), Robotarium frame, m"),
+            BundleFile(INITIAL_POSES_FILE, f"({len(SEEKERS_CHOICES)}, {total}, 3, {ns + nh}) "
                        "initial x (m), y (m), heading (rad) of each seekers choice (repaired, "
                        "nominal) and scenario, Robotarium frame"),
         ]
@@ -193,23 +223,32 @@ class RobotariumTarget:
         lead = {p: [f"{n} ({n * TIME_STEP:.1f} s)" for n in st["lead_in_iterations"][p]]
                 for p in SEEKERS_CHOICES}
         rows = "\n".join(
-            f"| {k} | {pred['repaired']['cost'][k]:.3f} | {pred['repaired']['escaped'][k]} | "
+            f"| {k} | {lab['kind']} | {lab['index']} | {pred['repaired']['cost'][k]:.3f} | "
+            f"{pred['repaired']['escaped'][k]} | "
             f"{pred['nominal']['cost'][k]:.3f} | {pred['nominal']['escaped'][k]} | "
             f"{c['min_path_start_separation_m'][k]:.2f} | {lead['repaired'][k]} | "
-            f"{lead['nominal'][k]} |" for k in range(c["scenarios"]))
+            f"{lead['nominal'][k]} |" for k, lab in enumerate(c["scenario_labels"]))
         t, s, k0 = c["time"], c["speed"], c["default_scenario"]
+        n, prior = c["predicted_failures"], c["prior_scenarios"]
         return f"""
 ## On the Robotarium
 
 One Robotarium experiment drives {c['n_seekers']} seekers (robots 0..{c['n_seekers'] - 1}) and
 {c['n_hiders']} hiders (robots {c['n_seekers']}..{c['n_seekers'] + c['n_hiders'] - 1}) of one
-failure scenario along their paths, with either the repaired or the nominal seekers.
+scenario along their paths, with either the repaired or the nominal seekers.
+
+Scenarios: ids 0 to {n - 1} are the predicted failure scenarios (kind `{SCENARIO_KINDS[0]}`, rows
+of `failures.parquet`), ids {n} to {n + prior - 1} the fixed test set of {prior} i.i.d. prior
+scenarios (kind `{SCENARIO_KINDS[1]}`, rows of `prior_sample.parquet`; `robotarium.json` →
+`scenario_labels`). For the comparison of the two policies, run both seeker choices on every
+scenario: the prior sample gives unbiased hardware failure rates, the predicted failures show
+whether the repair holds where the nominal seekers were predicted to fail.
 
 Step by step:
 
 1. Pick the run: set the constants at the top of `main.py`, `SEEKERS = "repaired"` or
-   `"nominal"` and `SCENARIO = None` (the default scenario {k0}, the one hardest for the repaired
-   seekers) or a scenario index from the table below. Start with the repaired seekers on
+   `"nominal"` and `SCENARIO = None` (the default scenario {k0}, the predicted failure hardest for
+   the repaired seekers) or a scenario id from the table below. Start with the repaired seekers on
    scenario {k0}, then the nominal seekers on the same scenario.
 2. Optionally try it in the Robotarium's simulator first: `python main.py --seekers nominal
    --scenario {k0}` (`--no-figure` runs it headless). The current simulator
@@ -243,10 +282,10 @@ Step by step:
    - the Robotarium's own record of the experiment (its log and video).
 6. Analyse each run on a machine with this project:
    `make robotarium-analyze BUNDLE=<this folder> POSES=<folder of the run>/poses_repaired_scenario{k0}.npy`
-   prints the search cost J and the hiders that escaped, from the measured seekers against the
-   planned hiders and against the measured hiders, next to the simulation's prediction, and the
-   tracking error; add `ARGS="--json result.json"` to keep it as JSON. The poses file's name
-   tells it the seekers and the scenario.
+   prints the scenario's kind and index, the search cost J and the hiders that escaped, from the
+   measured seekers against the planned hiders and against the measured hiders, next to the
+   simulation's prediction, and the tracking error; add `ARGS="--json result.json"` to keep it
+   as JSON. The poses file's name tells it the seekers and the scenario.
 
 Frames: p_robotarium = {c['frame']['scale']:.4f} * p_task (the arena scaled to stay
 {c['frame']['margin_m']} m inside the testbed); t_robotarium = {t['time_scale']} * t_game. The fastest
@@ -254,10 +293,10 @@ path waypoint then moves at {s['max_waypoint_speed_mps']:.3f} m/s (unscaled
 {s['max_waypoint_speed_unscaled_mps']:.3f} m/s), below {s['reference_speed_limit_mps']} m/s, so the
 controller has the rest of the robots' {s['max_linear_velocity_mps']} m/s to correct errors.
 
-The simulation's prediction of each scenario, the closest two path starts (repaired seekers and
-the hiders), and the lead-in's iterations:
+The simulation's prediction of each scenario (J > {c['failure_level']:g}: a failure), the closest
+two path starts (repaired seekers and the hiders), and the lead-in's iterations:
 
-| scenario | repaired J | repaired escaped | nominal J | nominal escaped | closest path start, m | lead-in, repaired | lead-in, nominal |
-| --- | --- | --- | --- | --- | --- | --- | --- |
+| scenario | kind | index | repaired J | repaired escaped | nominal J | nominal escaped | closest path start, m | lead-in, repaired | lead-in, nominal |
+| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |
 {rows}
 """

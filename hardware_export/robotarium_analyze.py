@@ -1,9 +1,10 @@
 """What happened on the Robotarium: the search cost and the escaped hiders from measured poses.
 
-Reads a search3v5 bundle and the poses file that main.py saved (poses_<seekers>_scenario<k>.npy,
+Reads a search3v5 bundle and the poses files that main.py saved (poses_<seekers>_scenario<k>.npy,
 (iterations + 1, 3, robots)), maps the measured positions back to the task frame and game time,
 and evaluates the task's cost (envs.search.game) on the measured seekers against the scenario's
-hider paths, and against the measured hiders, next to the simulation's prediction.
+hider paths, and against the measured hiders, next to the simulation's prediction. Each run is
+named by its scenario's kind (predicted failure or prior sample) and index.
 
     python -m hardware_export.robotarium_analyze BUNDLE POSES [--json OUT]
 """
@@ -43,16 +44,40 @@ def _outcome(game, seekers: np.ndarray, hiders: np.ndarray) -> dict[str, Any]:
             "escaped": int(escaped.sum())}
 
 
+def scenario_arrays(bundle, config: dict[str, Any]) -> dict[str, np.ndarray]:
+    """The bundle's simulated outcomes over every scenario id of robotarium.json: the rows of
+    failures.parquet, then those of prior_sample.parquet (the order of scenario_labels)."""
+    sets = [bundle.failures] + ([bundle.prior] if bundle.prior is not None else [])
+    arrays = {k: np.concatenate([rows["arrays"][k] for rows in sets]) for k in bundle.failures["arrays"]}
+    rows = len(arrays["repaired.cost"])
+    if rows != config["scenarios"] or len(config.get("scenario_labels", [])) != rows:
+        raise BundleError(f"{bundle.path / CONFIG_FILE}: {config['scenarios']} scenarios and "
+                          f"{len(config.get('scenario_labels', []))} labels, but the bundle's "
+                          f"Parquet files hold {rows} scenarios")
+    return arrays
+
+
 def analyze(bundle_path: str | Path, poses_path: str | Path, *, seekers: str | None = None,
             scenario: int | None = None) -> dict[str, Any]:
     """Measured vs predicted outcome of one Robotarium run of a search bundle."""
-    from envs.search.game import SearchGame
-    from envs.search.task import ARENAS
+    bundle, config = _open(bundle_path)
+    return _analyze_run(bundle, config, scenario_arrays(bundle, config), poses_path,
+                        seekers=seekers, scenario=scenario)
 
+
+def _open(bundle_path: str | Path):
     bundle = load_bundle(bundle_path)
     if CONFIG_FILE not in bundle.files:
         raise BundleError(f"{Path(bundle_path) / CONFIG_FILE}: missing; not a Robotarium bundle")
-    config = bundle.json(CONFIG_FILE)
+    return bundle, bundle.json(CONFIG_FILE)
+
+
+def _analyze_run(bundle, config: dict[str, Any], arrays: dict[str, np.ndarray],
+                 poses_path: str | Path, *, seekers: str | None = None,
+                 scenario: int | None = None) -> dict[str, Any]:
+    from envs.search.game import SearchGame
+    from envs.search.task import ARENAS
+
     poses_path = Path(poses_path)
     match = _POSES_NAME.search(poses_path.name)
     if seekers is None or scenario is None:
@@ -70,12 +95,12 @@ def analyze(bundle_path: str | Path, poses_path: str | Path, *, seekers: str | N
         raise BundleError(f"{poses_path}: shape {poses.shape}, expected (iterations, 3, {ns + nh})")
     if seekers not in config["seekers_choices"] or not 0 <= scenario < config["scenarios"]:
         raise BundleError(f"{poses_path}: seekers {seekers!r} / scenario {scenario} not in the bundle")
+    label = config["scenario_labels"][scenario]
 
     scale, offset = config["frame"]["scale"], np.asarray(config["frame"]["offset_m"])
     time_scale = config["time"]["time_scale"]
     measured_t = np.arange(poses.shape[0]) * config["time"]["robotarium_time_step_s"] / time_scale
     xy = (poses[:, :2, :].transpose(0, 2, 1) - offset) / scale          # (K, robots, 2), task frame
-    arrays = bundle.failures["arrays"]
     game_t = arrays[f"{seekers}.time"][scenario].astype(float)
     covered = game_t <= measured_t[-1] + 1e-9                            # the game times measured
     game_t = game_t[covered]
@@ -92,6 +117,7 @@ def analyze(bundle_path: str | Path, poses_path: str | Path, *, seekers: str | N
     return {
         "bundle": str(bundle.path), "poses": str(poses_path), "task": name,
         "run_id": bundle.manifest["run_id"], "seekers": seekers, "scenario": scenario,
+        "kind": label["kind"], "index": label["index"],
         "complete": bool(covered.all()),
         "game_seconds_covered": float(game_t[-1]), "game_seconds": float(arrays[f"{seekers}.time"][scenario][-1]),
         "measured": _outcome(game, resampled[:, :ns], planned_hiders),
@@ -109,7 +135,7 @@ def report(result: dict[str, Any]) -> str:
     window = ("the whole game" if result["complete"] else
               f"the first {result['game_seconds_covered']:.1f} of {result['game_seconds']:.1f} game seconds")
     lines = [f"{result['task']} run {result['run_id']}: {result['seekers']} seekers, scenario "
-             f"{result['scenario']}, over {window}",
+             f"{result['scenario']} ({result['kind']} {result['index']}), over {window}",
              f"{'':36s}{'cost J':>9s}  escaped hiders",
              f"{'predicted (simulation)':36s}{p['cost']:9.4f}  {p['escaped']} {p['escaped_hiders']}",
              f"{'measured seekers vs planned hiders':36s}{m['cost']:9.4f}  {m['escaped']} {m['escaped_hiders']}",
@@ -126,7 +152,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("bundle", help="bundles/search3v5/<run_id>")
     parser.add_argument("poses", help="poses_<seekers>_scenario<k>.npy from the Robotarium")
     parser.add_argument("--seekers", help="override the seekers named in the poses file name")
-    parser.add_argument("--scenario", type=int, help="override the scenario in the file name")
+    parser.add_argument("--scenario", type=int, help="override the scenario id in the file name")
     parser.add_argument("--json", help="also write the result as JSON here")
     args = parser.parse_args(argv)
     try:

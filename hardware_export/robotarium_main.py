@@ -3,7 +3,8 @@
 Shipped as main.py in a Robotarium bundle (hardware_export/robotarium.py writes it). It needs
 only numpy and the Robotarium's `rps` package, and reads robotarium.json, time.npy,
 seekers_<repaired|nominal>.npy, hiders.npy and initial_poses.npy from its own folder. Robots
-0..ns-1 are the seekers, the rest the hiders of one failure scenario. The Robotarium first drives
+0..ns-1 are the seekers, the rest the hiders of one scenario: a predicted failure or one of the
+fixed prior sample (robotarium.json's scenario_labels say which). The Robotarium first drives
 them to the run's initial poses (spread apart so that its own start-up reaches them); a lead-in
 then takes each robot straight to its path's start, and the game follows. Each iteration of
 both: a unicycle position controller (reference feed-forward + proportional feedback, mapped to
@@ -28,7 +29,7 @@ import rps.robotarium as robotarium
 from rps.utilities import barrier_certificates, transformations
 
 SEEKERS = "repaired"   # "repaired" or "nominal": which seeker paths to drive
-SCENARIO = None        # None: robotarium.json's default scenario; else an index into hiders.npy
+SCENARIO = None        # None: robotarium.json's default scenario; else a scenario id (hiders.npy row)
 ITERATIONS = None      # None: the whole path (robotarium.json); a smaller number stops early
 SHOW_FIGURE = True     # the Robotarium's own figure; --no-figure turns it off (headless)
 
@@ -176,8 +177,9 @@ def main(argv=None):
     table = np.column_stack([np.arange(iterations + 1) * dt,
                              poses.transpose(0, 2, 1).reshape(iterations + 1, -1)])
     np.savetxt(out[:-4] + ".txt", table, delimiter=",", header=header, comments="")
+    label = config["scenario_labels"][scenario]
     print(f"saved {out} ({iterations + 1} x 3 x {n}) after a {lead_in[0]}-iteration lead-in: "
-          f"seekers {args.seekers}, scenario {scenario}")
+          f"seekers {args.seekers}, scenario {scenario} ({label['kind']} {label['index']})")
     finish(r)
     return 0
 

@@ -2,7 +2,8 @@
 by the bundle tests.
 
 The search bundle is written through the CLI (`python -m pipeline export`), so that path is
-exercised too. Test modules copy a bundle before corrupting it.
+exercised too, with a prior sample of TINY_SEARCH_PRIOR scenarios instead of the target's 20 so
+that the start-up test stays short. Test modules copy a bundle before corrupting it.
 """
 
 from __future__ import annotations
@@ -18,6 +19,21 @@ from pathlib import Path
 
 TINY_SEARCH = ["executor=local", "rounds=2", "steps_per_round=2", "chains=4", "quench_rounds=1",
                "evaluation.test_set_size=32", "tracking.enabled=false", "output.progress=false"]
+TINY_SEARCH_PRIOR = 2  # prior scenarios in the tiny search bundle (RobotariumTarget.prior_sample_size)
+
+
+@contextlib.contextmanager
+def robotarium_prior_sample(size: int):
+    """RobotariumTarget.prior_sample_size set to `size` inside the block (a bundle written or
+    rewritten there gets that many prior scenarios; load_bundle only needs it to be > 0)."""
+    from hardware_export.robotarium import RobotariumTarget
+
+    previous = RobotariumTarget.prior_sample_size
+    RobotariumTarget.prior_sample_size = size
+    try:
+        yield
+    finally:
+        RobotariumTarget.prior_sample_size = previous
 
 
 @functools.lru_cache(maxsize=None)
@@ -35,7 +51,7 @@ def tiny_search_bundle() -> tuple[Path, Path, str]:
         result = run_experiment(load_config("search3v5", TINY_SEARCH),
                                 console=_quiet_console())
         out = io.StringIO()
-        with contextlib.redirect_stdout(out):
+        with contextlib.redirect_stdout(out), robotarium_prior_sample(TINY_SEARCH_PRIOR):
             code = main(["export", result.run_id])
         assert code == 0, out.getvalue()
     finally:

@@ -7,7 +7,7 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
-from bundle_helpers import tiny_search_bundle
+from bundle_helpers import TINY_SEARCH_PRIOR, robotarium_prior_sample, tiny_search_bundle
 
 from hardware_export import BundleError, load_bundle, read_failure_set, read_policy, write_bundle
 from hardware_export import bundle as bundle_module
@@ -31,6 +31,23 @@ def _rewrite_manifest(folder, edit):
     manifest = json.loads((folder / MANIFEST).read_text())
     edit(manifest)
     (folder / MANIFEST).write_text(json.dumps(manifest))
+
+
+def _cached_simulations(folder):
+    """The bundle's own simulated outcomes, the failure scenarios then the prior sample, as
+    simulate_scenarios returns them for write_bundle's one call over both."""
+    b = load_bundle(folder)
+    sets = [b.failures["arrays"], b.prior["arrays"]]
+    return {p: {k.split(".", 1)[1]: np.concatenate([a[k] for a in sets])
+                for k in sets[0] if k.startswith(p + ".")} for p in ("repaired", "nominal")}
+
+
+@pytest.fixture
+def cached_export(made, monkeypatch):
+    """write_bundle without simulating: the tiny bundle's outcomes and prior sample size."""
+    monkeypatch.setattr(bundle_module, "simulate_scenarios", lambda *a: _cached_simulations(made[1]))
+    with robotarium_prior_sample(TINY_SEARCH_PRIOR):
+        yield
 
 
 def _refresh_checksum(folder, name):
@@ -63,7 +80,10 @@ def test_round_trip_and_manifest(made):
     assert m["git"] and m["created_utc"].endswith("+00:00") and m["target"] == "robotarium"
     listed = {f["path"] for f in m["files"]}
     on_disk = {p.name for p in folder.iterdir()} - {MANIFEST}
-    assert listed == on_disk >= {"policy.parquet", "failures.parquet", "README.md", "main.py"}
+    assert listed == on_disk >= {"policy.parquet", "failures.parquet", "README.md", "main.py",
+                                 "prior_sample.parquet"}
+    assert m["prior_scenarios"] == TINY_SEARCH_PRIOR == b.prior["phi"].shape[0]
+    assert b.prior["arrays"]["nominal.hider_positions"].shape == (TINY_SEARCH_PRIOR, 101, 5, 2)
     for f in m["files"]:
         assert f["sha256"] == sha256(folder / f["path"]) and f["bytes"] > 0 and f["meaning"]
     assert not [p for p in folder.parent.iterdir() if p.name.startswith(".")]  # no partial folder
@@ -135,32 +155,27 @@ def test_wrong_npy_shape_and_no_pickle(copy):
         load_bundle(copy)
 
 
-def test_failed_export_leaves_the_old_bundle(made, tmp_path, monkeypatch):
+def test_failed_export_leaves_the_old_bundle(made, tmp_path, monkeypatch, cached_export):
     run_dir, folder, _ = made
     out = tmp_path / "bundles"
     target = out / "search3v5" / run_dir.name
     shutil.copytree(folder, target)
     before = (target / MANIFEST).read_bytes()
-    arrays = load_bundle(folder).failures["arrays"]
-    cached = {p: {k.split(".", 1)[1]: v for k, v in arrays.items() if k.startswith(p + ".")}
-              for p in ("repaired", "nominal")}
-    monkeypatch.setattr(bundle_module, "simulate_scenarios", lambda *a: cached)
 
     def broken(*_):
         raise RuntimeError("disk full")
-    monkeypatch.setattr(bundle_module, "write_json", broken)
-    with pytest.raises(RuntimeError, match="disk full"):
-        write_bundle(run_dir, out)
+    with monkeypatch.context() as patch:
+        patch.setattr(bundle_module, "write_json", broken)
+        with pytest.raises(RuntimeError, match="disk full"):
+            write_bundle(run_dir, out)
     assert (target / MANIFEST).read_bytes() == before
     assert sorted(p.name for p in target.parent.iterdir()) == [run_dir.name]  # nothing partial
-    monkeypatch.undo()
-    monkeypatch.setattr(bundle_module, "simulate_scenarios", lambda *a: cached)
     assert write_bundle(run_dir, out, created="2026-01-01T00:00:00+00:00") == target
     assert load_bundle(target).manifest["created_utc"] == "2026-01-01T00:00:00+00:00"
     assert sorted(p.name for p in target.parent.iterdir()) == [run_dir.name]
 
 
-def test_a_repair_that_made_the_policy_worse_is_flagged_in_the_bundle(made, tmp_path, monkeypatch):
+def test_a_repair_that_made_the_policy_worse_is_flagged_in_the_bundle(made, tmp_path, cached_export):
     """A run whose repaired policy fails more often gets the warning in README.md; a summary of
     before the verdict existed gets one from its metrics."""
     run_dir, folder, _ = made
@@ -170,10 +185,6 @@ def test_a_repair_that_made_the_policy_worse_is_flagged_in_the_bundle(made, tmp_
     summary["initial"].update(failure_rate=0.1, failure_rate_ci=[0.05, 0.15])
     summary["repaired"].update(failure_rate=0.9, failure_rate_ci=[0.8, 0.95])
     (old_run / "summary.json").write_text(json.dumps(summary))
-    arrays = load_bundle(folder).failures["arrays"]
-    cached = {p: {k.split(".", 1)[1]: v for k, v in arrays.items() if k.startswith(p + ".")}
-              for p in ("repaired", "nominal")}
-    monkeypatch.setattr(bundle_module, "simulate_scenarios", lambda *a: cached)
     target = write_bundle(old_run, tmp_path / "bundles")
     verdict = load_bundle(target).manifest["repair_verdict"]
     assert (verdict["verdict"], verdict["repaired_failure_rate"]) == ("worse", 0.9)
@@ -213,6 +224,10 @@ def test_every_target_declares_its_files():
         "policy.parquet", "failures.parquet", "README.md", "prior_sample.parquet", "policy.onnx",
         "policy_nominal.onnx", "policy.json", "other_cars.csv", "predicted_outcomes.csv",
         "outcome_rule.json", "ros2_policy_node.py")
+    assert expected(bundle_module.Path("b"), {"task": "search3v5", "target": "robotarium"}) == (
+        "policy.parquet", "failures.parquet", "README.md", "prior_sample.parquet", "main.py",
+        "robotarium.json", "time.npy", "seekers_repaired.npy", "seekers_nominal.npy", "hiders.npy",
+        "initial_poses.npy")
     assert expected(bundle_module.Path("b"), {"task": "power14", "target": None}) == (
         "policy.parquet", "failures.parquet", "README.md")
 

@@ -17,7 +17,7 @@ import types
 
 import numpy as np
 import pytest
-from bundle_helpers import tiny_search_bundle
+from bundle_helpers import TINY_SEARCH_PRIOR, tiny_search_bundle
 
 from hardware_export import load_bundle
 from hardware_export.robotarium import (BOUNDARY, MAX_LINEAR_VELOCITY, REFERENCE_SPEED_LIMIT,
@@ -64,7 +64,9 @@ def test_paths_are_in_the_robotarium_frame_and_slow_enough(bundle):
     times = bundle.array("time.npy")
     hiders = bundle.array("hiders.npy")
     seekers = [bundle.array(f"seekers_{s}.npy") for s in ("repaired", "nominal")]
-    assert hiders.shape == (bundle.manifest["scenarios"], len(times), 5, 2)
+    n_fail, n_prior = bundle.manifest["scenarios"], bundle.manifest["prior_scenarios"]
+    assert (n_prior, config["scenarios"]) == (TINY_SEARCH_PRIOR, n_fail + n_prior)
+    assert hiders.shape == (n_fail + n_prior, len(times), 5, 2)
     fastest = max(max_speed(times, hiders), *(max_speed(times, s) for s in seekers))
     assert fastest <= REFERENCE_SPEED_LIMIT + 1e-9 < MAX_LINEAR_VELOCITY
     assert fastest == pytest.approx(config["speed"]["max_waypoint_speed_mps"])
@@ -73,9 +75,42 @@ def test_paths_are_in_the_robotarium_frame_and_slow_enough(bundle):
     assert np.all(everything[:, 1] > BOUNDARY[2]) and np.all(everything[:, 1] < BOUNDARY[3])
     # the task's paths, scaled into the testbed
     scale = config["frame"]["scale"]
-    task_paths = bundle.failures["arrays"]["repaired.hider_positions"]
+    task_paths = np.concatenate([bundle.failures["arrays"]["repaired.hider_positions"],
+                                 bundle.prior["arrays"]["repaired.hider_positions"]])
     np.testing.assert_allclose(hiders, scale * task_paths, atol=1e-5)
+    for s in ("repaired", "nominal"):  # one seekers file serves every scenario of both kinds
+        for rows in (bundle.failures, bundle.prior):
+            task_seekers = rows["arrays"][f"{s}.seeker_positions"]
+            np.testing.assert_allclose(np.broadcast_to(bundle.array(f"seekers_{s}.npy"),
+                                                       task_seekers.shape),
+                                       scale * task_seekers, atol=1e-5)
     assert config["default_scenario"] == int(np.argmax(bundle.failures["arrays"]["repaired.cost"]))
+
+
+def test_every_scenario_is_labelled_with_both_seeker_choices_predictions(bundle):
+    """Scenario ids: the predicted failures, then the prior sample, each with its kind, index
+    and both seeker choices' predicted cost and escapes, in robotarium.json and README.md."""
+    config = bundle.json("robotarium.json")
+    n_fail, n_prior = bundle.manifest["scenarios"], bundle.manifest["prior_scenarios"]
+    assert config["scenario_labels"] == (
+        [{"scenario": i, "kind": "predicted_failure", "index": i} for i in range(n_fail)]
+        + [{"scenario": n_fail + i, "kind": "prior_sample", "index": i} for i in range(n_prior)])
+    assert (config["predicted_failures"], config["prior_scenarios"]) == (n_fail, n_prior)
+    readme = (bundle.path / "README.md").read_text()
+    for seekers in ("repaired", "nominal"):
+        for key in ("cost", "escaped"):
+            expected = np.concatenate([bundle.failures["arrays"][f"{seekers}.{key}"],
+                                       bundle.prior["arrays"][f"{seekers}.{key}"]])
+            np.testing.assert_allclose(config["predicted"][seekers][key], expected, atol=1e-6)
+        assert len(config["start"]["lead_in_iterations"][seekers]) == n_fail + n_prior
+    for label in config["scenario_labels"]:
+        k = label["scenario"]
+        row = (f"| {k} | {label['kind']} | {label['index']} | "
+               f"{config['predicted']['repaired']['cost'][k]:.3f} | "
+               f"{config['predicted']['repaired']['escaped'][k]} | "
+               f"{config['predicted']['nominal']['cost'][k]:.3f} | ")
+        assert row in readme, row
+    assert f"ids {n_fail} to {n_fail + n_prior - 1} the fixed test set of {n_prior}" in readme
 
 
 def test_main_runs_in_the_robotarium_simulator(simulator_run, bundle):
@@ -112,28 +147,39 @@ def test_analysis_of_the_simulator_poses(simulator_run, bundle, tmp_path, capsys
         assert np.isfinite(result[part]["cost"]) and 0 <= result[part]["escaped"] <= 5
         assert len(result[part]["hider_min_distance_m"]) == 5
     assert result["tracking_error_m"]["mean"] < 0.2
+    assert result["kind"] == "predicted_failure" and result["index"] == scenario
     assert analyze_main([str(bundle.path), str(poses), "--json", str(tmp_path / "a.json")]) == 0
     printed = capsys.readouterr().out
     assert "predicted (simulation)" in printed and "measured seekers vs planned hiders" in printed
+    assert f"scenario {scenario} (predicted_failure {scenario})" in printed
     assert json.loads((tmp_path / "a.json").read_text())["scenario"] == scenario
 
 
-def test_analysis_of_perfect_tracking_reproduces_the_prediction(bundle, tmp_path):
-    """Poses exactly on the planned paths give the simulation's cost: frames and times line up."""
+def perfect_poses(bundle, seekers, k, folder):
+    """A poses file of a run exactly on the planned paths of seekers choice and scenario id k."""
     config = bundle.json("robotarium.json")
+    times, dt = bundle.array("time.npy"), config["time"]["robotarium_time_step_s"]
+    paths = np.concatenate([bundle.array(f"seekers_{seekers}.npy"),
+                            bundle.array("hiders.npy")[k]], axis=1)
+    t = np.arange(int(np.ceil(times[-1] / dt)) + 1) * dt
+    xy = np.stack([np.interp(t, times, paths[:, r, c]) for r in range(8) for c in range(2)], -1)
+    poses = np.zeros((len(t), 3, 8))
+    poses[:, :2, :] = xy.reshape(len(t), 8, 2).transpose(0, 2, 1)
+    path = folder / f"poses_{seekers}_scenario{k}.npy"
+    np.save(path, poses)
+    return path
+
+
+@pytest.mark.parametrize("kind", ["predicted_failure", "prior_sample"])
+def test_analysis_of_perfect_tracking_reproduces_the_prediction(bundle, tmp_path, kind):
+    """Poses exactly on the planned paths give the simulation's cost: frames and times line up,
+    for a predicted failure and a prior-sample scenario."""
+    n_fail = bundle.manifest["scenarios"]
+    index = 1 % n_fail if kind == "predicted_failure" else TINY_SEARCH_PRIOR - 1
+    k = index if kind == "predicted_failure" else n_fail + index
     for seekers in ("repaired", "nominal"):
-        k = 1 % config["scenarios"]
-        times, dt = bundle.array("time.npy"), config["time"]["robotarium_time_step_s"]
-        paths = np.concatenate([bundle.array(f"seekers_{seekers}.npy"),
-                                bundle.array("hiders.npy")[k]], axis=1)
-        t = np.arange(int(np.ceil(times[-1] / dt)) + 1) * dt
-        xy = np.stack([np.interp(t, times, paths[:, r, c]) for r in range(8) for c in range(2)], -1)
-        poses = np.zeros((len(t), 3, 8))
-        poses[:, :2, :] = xy.reshape(len(t), 8, 2).transpose(0, 2, 1)
-        path = tmp_path / f"poses_{seekers}_scenario{k}.npy"
-        np.save(path, poses)
-        result = analyze(bundle.path, path)
-        assert result["complete"]
+        result = analyze(bundle.path, perfect_poses(bundle, seekers, k, tmp_path))
+        assert result["complete"] and (result["kind"], result["index"]) == (kind, index)
         assert result["measured"]["cost"] == pytest.approx(result["predicted"]["cost"], abs=1e-3)
         assert result["measured"]["escaped"] == result["predicted_bundle"]["escaped"]
         assert result["predicted"]["cost"] == pytest.approx(result["predicted_bundle"]["cost"], abs=1e-4)
@@ -171,6 +217,18 @@ def test_main_with_the_current_robotarium_api(bundle, tmp_path, monkeypatch):
     assert calls[0] == ["initial_conditions", "number_of_robots", "show_figure", "sim_in_real_time"]
     assert "uni_barrier" in calls and calls[-1] == "debug"
     assert np.load(tmp_path / "poses_nominal_scenario0.npy").shape == (6, 3, 8)
+
+
+def test_main_runs_a_prior_sample_scenario(bundle, tmp_path, capsys):
+    """The last scenario id is the prior sample's last: main.py runs it and says which it is."""
+    spec = importlib.util.spec_from_file_location("robotarium_main", bundle.path / "main.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    last = bundle.json("robotarium.json")["scenarios"] - 1
+    assert module.main(["--no-figure", "--iterations", "5", "--scenario", str(last),
+                        "--out-dir", str(tmp_path)]) == 0
+    assert f"scenario {last} (prior_sample {TINY_SEARCH_PRIOR - 1})" in capsys.readouterr().out
+    assert np.load(tmp_path / f"poses_repaired_scenario{last}.npy").shape == (6, 3, 8)
 
 
 @pytest.mark.parametrize("argv, message", [

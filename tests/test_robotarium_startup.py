@@ -15,7 +15,7 @@ import random
 
 import numpy as np
 import pytest
-from bundle_helpers import tiny_search_bundle
+from bundle_helpers import TINY_SEARCH_PRIOR, tiny_search_bundle
 
 from hardware_export import load_bundle
 from hardware_export.robotarium_start import START_SEPARATION
@@ -127,7 +127,10 @@ def bundle():
 def test_every_run_of_the_bundle_gets_through_the_start_up(bundle):
     config = bundle.json("robotarium.json")
     initial = bundle.array(config["start"]["initial_poses_file"])
-    assert initial.shape == (2, config["scenarios"], 3, 8)
+    # every scenario main.py can run: the predicted failures and the prior sample
+    n_fail, n_prior = bundle.manifest["scenarios"], bundle.manifest["prior_scenarios"]
+    assert n_prior == TINY_SEARCH_PRIOR and config["scenarios"] == n_fail + n_prior
+    assert initial.shape == (2, n_fail + n_prior, 3, 8)
     arrivals, late = {}, []
     for c, seekers in enumerate(config["seekers_choices"]):
         for k in range(config["scenarios"]):
