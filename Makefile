@@ -34,7 +34,7 @@ help:
 	@echo "make study PROFILE=laptop STUDY=<id>   go on with an interrupted study (its missing tasks)"
 	@echo "make study-report STUDY=<id>    rebuild a study's figures and tables from MLflow"
 	@echo "make export RUN=<run_id>        the hardware bundle bundles/<task>/<run_id>/ of a finished run"
-	@echo "make robotarium-analyze BUNDLE=bundles/search3v5/<run_id> POSES=poses_repaired_scenario0.npy   measured vs predicted"
+	@echo "make robotarium-analyze BUNDLE=bundles/search3v5/<run_id> POSES=poses_repaired_scenario0.npy   measured vs predicted (POSES='a.npy b.npy': several, with failure rates)"
 	@echo "make car-analyze BUNDLE=bundles/highway_car/<run_id> LOG=runs.csv   hardware vs predicted failure rates (LOG='a.csv b.csv': several)"
 	@echo "make pretrain TASK=highway      train a vision task's theta0 into envs/weights/<task>.npz (ARGS='--quick --out x.npz': a smoke run)"
 	@echo "make pretrain TASK=highway CHECK=1  retrain into a temporary file and compare with the shipped one"
@@ -90,7 +90,7 @@ docs-config: setup
 	$(PY) -m pipeline.config_reference
 
 robotarium-analyze: setup
-	@test -n "$(BUNDLE)" -a -n "$(POSES)" || { echo "usage: make robotarium-analyze BUNDLE=<bundle folder> POSES=<poses .npy>"; exit 2; }
+	@test -n "$(BUNDLE)" -a -n "$(POSES)" || { echo "usage: make robotarium-analyze BUNDLE=<bundle folder> POSES=<poses .npy> [more .npy]"; exit 2; }
 	$(PY) -m hardware_export.robotarium_analyze $(BUNDLE) $(POSES) $(ARGS)
 
 car-analyze: setup

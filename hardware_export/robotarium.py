@@ -286,6 +286,11 @@ Step by step:
    measured seekers against the planned hiders and against the measured hiders, next to the
    simulation's prediction, and the tracking error; add `ARGS="--json result.json"` to keep it
    as JSON. The poses file's name tells it the seekers and the scenario.
+7. Give several poses files (`POSES="run1/poses_repaired_scenario{n}.npy run2/..."`) for the
+   summary: per scenario kind and seeker choice, the hardware failure rate (a failure: J >
+   {c['failure_level']:g}, some hider escaped; measured seekers against measured hiders) with a
+   95% Clopper-Pearson interval, next to the predicted rate on the same scenarios. Runs that
+   stopped before the game's end are named and left out of the rates.
 
 Frames: p_robotarium = {c['frame']['scale']:.4f} * p_task (the arena scaled to stay
 {c['frame']['margin_m']} m inside the testbed); t_robotarium = {t['time_scale']} * t_game. The fastest

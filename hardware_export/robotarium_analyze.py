@@ -1,12 +1,15 @@
-"""What happened on the Robotarium: the search cost and the escaped hiders from measured poses.
+"""What happened on the Robotarium: the search cost and the escaped hiders from measured poses,
+and over several runs the hardware failure rates next to the predicted ones.
 
 Reads a search3v5 bundle and the poses files that main.py saved (poses_<seekers>_scenario<k>.npy,
 (iterations + 1, 3, robots)), maps the measured positions back to the task frame and game time,
 and evaluates the task's cost (envs.search.game) on the measured seekers against the scenario's
 hider paths, and against the measured hiders, next to the simulation's prediction. Each run is
-named by its scenario's kind (predicted failure or prior sample) and index.
+named by its scenario's kind (predicted failure or prior sample) and index; per kind and seeker
+choice, the complete runs give a hardware failure rate (J > J*, measured seekers against
+measured hiders) with a 95% Clopper-Pearson interval and the predicted rate on the same scenarios.
 
-    python -m hardware_export.robotarium_analyze BUNDLE POSES [--json OUT]
+    python -m hardware_export.robotarium_analyze BUNDLE POSES [POSES ...] [--json OUT]
 """
 
 from __future__ import annotations
@@ -20,9 +23,11 @@ from typing import Any
 
 import numpy as np
 
-from hardware_export.bundle import load_bundle
+from hardware_export.bundle import SCENARIO_KINDS, load_bundle
 from hardware_export.parquet import BundleError
-from hardware_export.robotarium import CONFIG_FILE
+from hardware_export.robotarium import CONFIG_FILE, SEEKERS_CHOICES
+
+CONFIDENCE = 0.95
 
 _POSES_NAME = re.compile(r"poses_(?P<seekers>[a-z]+)_scenario(?P<scenario>\d+)\.npy$")
 
@@ -63,6 +68,49 @@ def analyze(bundle_path: str | Path, poses_path: str | Path, *, seekers: str | N
     bundle, config = _open(bundle_path)
     return _analyze_run(bundle, config, scenario_arrays(bundle, config), poses_path,
                         seekers=seekers, scenario=scenario)
+
+
+def summarize(bundle_path: str | Path, poses_paths: list[str | Path], *,
+              seekers: str | None = None, scenario: int | None = None) -> dict[str, Any]:
+    """Every run analysed, and per scenario kind and seeker choice the failure rates of the
+    complete runs: hardware (with a Clopper-Pearson interval) and predicted, same scenarios.
+    seekers / scenario override the poses file's name and need a single poses file."""
+    if (seekers is not None or scenario is not None) and len(poses_paths) != 1:
+        raise BundleError(f"--seekers / --scenario name one run, but {len(poses_paths)} poses "
+                          "files were given: give one, or name each file "
+                          "poses_<seekers>_scenario<k>.npy")
+    bundle, config = _open(bundle_path)
+    arrays = scenario_arrays(bundle, config)
+    runs = [_analyze_run(bundle, config, arrays, p, seekers=seekers, scenario=scenario)
+            for p in poses_paths]
+    level = float(bundle.manifest["failure_level"])
+    counted = [r for r in runs if r["complete"]]
+    rates = []
+    for kind in SCENARIO_KINDS:
+        for seekers in SEEKERS_CHOICES:
+            mine = [r for r in counted if r["kind"] == kind and r["seekers"] == seekers]
+            if not mine:
+                continue
+            rates.append({
+                "kind": kind, "seekers": seekers,
+                "hardware": _rate(sum(r["measured_vs_measured_hiders"]["cost"] > level for r in mine),
+                                  len(mine)),
+                "hardware_planned_hiders": _rate(sum(r["measured"]["cost"] > level for r in mine),
+                                                 len(mine)),
+                "predicted": _rate(sum(r["predicted_bundle"]["cost"] > level for r in mine),
+                                   len(mine))})
+    left_out = [{"poses": r["poses"], "why": f"covers {r['game_seconds_covered']:.1f} of "
+                 f"{r['game_seconds']:.1f} game seconds"} for r in runs if not r["complete"]]
+    return {"bundle": str(bundle.path), "task": bundle.manifest["task"],
+            "run_id": bundle.manifest["run_id"], "failure_level": level,
+            "confidence": CONFIDENCE, "runs": runs, "rates": rates, "left_out": left_out}
+
+
+def _rate(k: int, n: int) -> dict[str, Any]:
+    from radium_core.evaluation import clopper_pearson
+
+    low, high = clopper_pearson(int(k), n, CONFIDENCE)
+    return {"failures": int(k), "runs": int(n), "rate": int(k) / n, "ci": [float(low), float(high)]}
 
 
 def _open(bundle_path: str | Path):
@@ -146,21 +194,47 @@ def report(result: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
+def summary_report(summary: dict[str, Any]) -> str:
+    """Each run's report, then per scenario kind and seeker choice the failure rates."""
+    pct = lambda r: f"{100 * r['rate']:5.1f}%"  # noqa: E731
+    parts = [report(r) for r in summary["runs"]]
+    lines = [f"{len(summary['runs'])} runs; failure: J > {summary['failure_level']:g} (an escape); "
+             "hardware = measured seekers vs measured hiders",
+             f"{'kind':17s} {'seekers':8s} {'runs':>4s}  hardware failure rate "
+             f"[{100 * summary['confidence']:.0f}% Clopper-Pearson]   vs planned hiders   "
+             "predicted (same scenarios)"]
+    for r in summary["rates"]:
+        hw, hp, pr = r["hardware"], r["hardware_planned_hiders"], r["predicted"]
+        ci = f"[{100 * hw['ci'][0]:5.1f}%, {100 * hw['ci'][1]:5.1f}%]"
+        lines.append(f"{r['kind']:17s} {r['seekers']:8s} {hw['runs']:4d}  "
+                     f"{hw['failures']:3d}/{hw['runs']:<3d} {pct(hw)} {ci}      "
+                     f"{hp['failures']:3d}/{hp['runs']:<3d} {pct(hp)}   "
+                     f"{pr['failures']:3d}/{pr['runs']:<3d} {pct(pr)}")
+    if not summary["rates"]:
+        lines.append("(no complete run: no rates)")
+    for item in summary["left_out"]:
+        lines.append(f"left out of the rates (the run stopped early): {item['poses']}: {item['why']}")
+    return "\n\n".join(parts + ["\n".join(lines)])
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m hardware_export.robotarium_analyze",
                                      description=__doc__.splitlines()[0])
     parser.add_argument("bundle", help="bundles/search3v5/<run_id>")
-    parser.add_argument("poses", help="poses_<seekers>_scenario<k>.npy from the Robotarium")
-    parser.add_argument("--seekers", help="override the seekers named in the poses file name")
-    parser.add_argument("--scenario", type=int, help="override the scenario id in the file name")
-    parser.add_argument("--json", help="also write the result as JSON here")
+    parser.add_argument("poses", nargs="+",
+                        help="poses_<seekers>_scenario<k>.npy files from the Robotarium")
+    parser.add_argument("--seekers", help="override the seekers named in the poses file name "
+                        "(one poses file only)")
+    parser.add_argument("--scenario", type=int, help="override the scenario id in the file name "
+                        "(one poses file only)")
+    parser.add_argument("--json", help="also write the runs and the rates as JSON here")
     args = parser.parse_args(argv)
     try:
-        result = analyze(args.bundle, args.poses, seekers=args.seekers, scenario=args.scenario)
+        result = summarize(args.bundle, args.poses, seekers=args.seekers, scenario=args.scenario)
     except BundleError as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
-    print(report(result))
+    print(summary_report(result))
     if args.json:
         Path(args.json).write_text(json.dumps(result, indent=2) + "\n")
     return 0

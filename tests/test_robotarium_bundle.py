@@ -22,7 +22,7 @@ from bundle_helpers import TINY_SEARCH_PRIOR, tiny_search_bundle
 from hardware_export import load_bundle
 from hardware_export.robotarium import (BOUNDARY, MAX_LINEAR_VELOCITY, REFERENCE_SPEED_LIMIT,
                                         max_speed)
-from hardware_export.robotarium_analyze import analyze
+from hardware_export.robotarium_analyze import analyze, summarize
 from hardware_export.robotarium_analyze import main as analyze_main
 
 rps = pytest.importorskip("rps.robotarium", reason="the Robotarium simulator (robotarium-python-"
@@ -152,7 +152,10 @@ def test_analysis_of_the_simulator_poses(simulator_run, bundle, tmp_path, capsys
     printed = capsys.readouterr().out
     assert "predicted (simulation)" in printed and "measured seekers vs planned hiders" in printed
     assert f"scenario {scenario} (predicted_failure {scenario})" in printed
-    assert json.loads((tmp_path / "a.json").read_text())["scenario"] == scenario
+    # a run stopped early is named and kept out of the failure rates
+    assert f"left out of the rates (the run stopped early): {poses}" in printed
+    written = json.loads((tmp_path / "a.json").read_text())
+    assert written["runs"][0]["scenario"] == scenario and written["rates"] == []
 
 
 def perfect_poses(bundle, seekers, k, folder):
@@ -183,6 +186,50 @@ def test_analysis_of_perfect_tracking_reproduces_the_prediction(bundle, tmp_path
         assert result["measured"]["cost"] == pytest.approx(result["predicted"]["cost"], abs=1e-3)
         assert result["measured"]["escaped"] == result["predicted_bundle"]["escaped"]
         assert result["predicted"]["cost"] == pytest.approx(result["predicted_bundle"]["cost"], abs=1e-4)
+
+
+def test_summary_of_several_runs_counts_hardware_failures_per_kind_and_seekers(bundle, tmp_path,
+                                                                              capsys):
+    """Both seeker choices on a predicted failure and on a prior scenario, one run with its
+    seekers parked in a corner (hiders escape): the hardware rate counts J > J* of each run
+    with a Clopper-Pearson interval, the predicted rate the bundle's prediction of the same runs."""
+    from scipy.stats import beta
+
+    config = bundle.json("robotarium.json")
+    level = bundle.manifest["failure_level"]
+    n_fail = config["predicted_failures"]
+    paths = []
+    for seekers in ("repaired", "nominal"):
+        for k in (0, n_fail, n_fail + 1):
+            (tmp_path / f"run_{seekers}_{k}").mkdir()
+            paths.append(perfect_poses(bundle, seekers, k, tmp_path / f"run_{seekers}_{k}"))
+    parked = np.load(paths[-1])
+    parked[:, :2, :3] = np.array([[-1.3], [-0.8]])   # the nominal seekers never leave a corner
+    np.save(paths[-1], parked)
+    summary = summarize(bundle.path, paths)
+    assert summary["runs"][-1]["measured_vs_measured_hiders"]["escaped"] >= 1
+    assert summary["runs"][-1]["measured_vs_measured_hiders"]["cost"] > level
+    assert not summary["left_out"]
+    rates = {(r["kind"], r["seekers"]): r for r in summary["rates"]}
+    assert sorted(rates) == sorted((k, s) for k in ("predicted_failure", "prior_sample")
+                                   for s in ("repaired", "nominal"))
+    for (kind, seekers), r in rates.items():
+        ids = [0] if kind == "predicted_failure" else [n_fail, n_fail + 1]
+        runs = [o for o in summary["runs"] if (o["kind"], o["seekers"]) == (kind, seekers)]
+        assert [o["scenario"] for o in runs] == ids
+        hw = sum(o["measured_vs_measured_hiders"]["cost"] > level for o in runs)
+        predicted = sum(config["predicted"][seekers]["cost"][k] > level for k in ids)
+        assert (r["hardware"]["failures"], r["hardware"]["runs"]) == (hw, len(ids))
+        assert (r["predicted"]["failures"], r["predicted"]["runs"]) == (predicted, len(ids))
+        low = beta.ppf(0.025, hw, len(ids) - hw + 1) if hw else 0.0
+        high = beta.ppf(0.975, hw + 1, len(ids) - hw) if hw < len(ids) else 1.0
+        np.testing.assert_allclose(r["hardware"]["ci"], [low, high], atol=1e-4)
+    assert rates[("prior_sample", "nominal")]["hardware"]["failures"] >= 1  # the parked run
+    assert analyze_main([str(bundle.path)] + [str(p) for p in paths]) == 0
+    printed = capsys.readouterr().out
+    assert "Clopper-Pearson" in printed and "prior_sample      nominal" in printed
+    assert analyze_main([str(bundle.path), str(paths[0]), str(paths[1]), "--seekers", "nominal"]) == 2
+    assert "error: --seekers / --scenario name one run, but 2 poses files" in capsys.readouterr().err
 
 
 def test_main_with_the_current_robotarium_api(bundle, tmp_path, monkeypatch):
