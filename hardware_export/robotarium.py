@@ -76,7 +76,8 @@ class RobotariumTarget:
     name: str = "robotarium"
     files = ("main.py", "robotarium.json", "time.npy", "seekers_repaired.npy", "seekers_nominal.npy",
              "hiders.npy", INITIAL_POSES_FILE)
-    prior_sample_size = PRIOR_SAMPLE_SIZE   # a class attribute the tests set smaller
+    # prior scenarios per bundle; a class attribute, so that a test can make a smaller bundle
+    prior_sample_size = PRIOR_SAMPLE_SIZE
     units = {
         "time": ("s", "game time of each state"),
         "seeker_positions": ("m", "seeker positions (time, seeker, xy), task frame"),

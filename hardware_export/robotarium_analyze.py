@@ -87,12 +87,12 @@ def summarize(bundle_path: str | Path, poses_paths: list[str | Path], *,
     counted = [r for r in runs if r["complete"]]
     rates = []
     for kind in SCENARIO_KINDS:
-        for seekers in SEEKERS_CHOICES:
-            mine = [r for r in counted if r["kind"] == kind and r["seekers"] == seekers]
+        for choice in SEEKERS_CHOICES:
+            mine = [r for r in counted if r["kind"] == kind and r["seekers"] == choice]
             if not mine:
                 continue
             rates.append({
-                "kind": kind, "seekers": seekers,
+                "kind": kind, "seekers": choice,
                 "hardware": _rate(sum(r["measured_vs_measured_hiders"]["cost"] > level for r in mine),
                                   len(mine)),
                 "hardware_planned_hiders": _rate(sum(r["measured"]["cost"] > level for r in mine),
