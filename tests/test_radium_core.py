@@ -308,7 +308,10 @@ def test_make_radium_runs_every_method(traces, name):
     np.testing.assert_allclose(trace.tau, 1.0 - np.exp(-5.0 * np.arange(1, 5) / 4), rtol=1e-6)
     method = methods.get_method(name)
     thetas0, phis0 = radium_inputs()
-    assert not np.allclose(np.asarray(trace.thetas[-1]), np.asarray(thetas0))  # repair moved
+    if method.repair:
+        assert not np.allclose(np.asarray(trace.thetas[-1]), np.asarray(thetas0))  # repair moved
+    else:  # predict: the policy population stays where it started
+        np.testing.assert_array_equal(np.asarray(trace.thetas), np.broadcast_to(thetas0, trace.thetas.shape))
     if method.predict:
         assert not np.allclose(np.asarray(trace.phis[-1]), np.asarray(phis0))
     else:  # gd_r: the initial prior phis stay fixed
@@ -320,7 +323,7 @@ def test_make_radium_runs_every_method(traces, name):
     else:
         assert not np.any(np.asarray(trace.repair_stochastic))
     policy = rounds.final_policy(trace)
-    best = int(np.argmax(np.asarray(trace.theta_logdensity[-1])))
+    best = int(np.argmax(np.asarray(trace.theta_logdensity[-1]))) if method.repair else 0
     np.testing.assert_array_equal(np.asarray(policy), np.asarray(trace.thetas[-1, best]))
     np.testing.assert_array_equal(np.asarray(rounds.final_failures(trace)), np.asarray(trace.phis[-1]))
 
