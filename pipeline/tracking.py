@@ -2,6 +2,9 @@
 
 Defaults to a SQLite store in the project folder (MLflow 3.18 refuses the ./mlruns file store)
 with file artifacts under <project dir>/mlartifacts; nothing needs to be started by hand.
+Experiments are tagged as classic model development, so the MLflow UI opens them on the runs
+table (untagged, MLflow 3.x opens them in its GenAI traces view), and runs are named after
+what they ran (`<task>-<method>-s<seed>-<executor>`), so the table tells them apart.
 """
 
 from __future__ import annotations
@@ -24,12 +27,49 @@ def default_tracking_uri() -> str:
     return f"sqlite:///{project_dir() / 'mlflow.db'}"
 
 
+# The experiment tag MLflow's UI reads to choose an experiment's first screen, and the value
+# (its enum ExperimentKind) that opens the runs table rather than the GenAI traces view.
+EXPERIMENT_KIND_TAG = "mlflow.experimentKind"
+EXPERIMENT_KIND = "custom_model_development"
+
+
+def run_display_name(run_name: str, tags: Mapping[str, str]) -> str:
+    """The name the MLflow runs table shows: `<task>-<method>-s<seed>-<executor>` when the tags
+    say what ran (an experiment or a sweep cell), else `run_name` (a sweep, a study, a pretrain);
+    the run's folder id stays in its tag radium.run_id."""
+    if not all(tags.get(key) for key in ("task", "method", "seed")):
+        return run_name
+    parts = [tags["task"], tags["method"], f"s{tags['seed']}"]
+    if tags.get("executor"):
+        parts.append(str(tags["executor"]))
+    return "-".join(str(part) for part in parts)
+
+
+def ensure_experiment(client, name: str, artifact_location: str | None) -> str:
+    """The id of experiment `name`, created if missing, tagged EXPERIMENT_KIND (an existing
+    experiment without a kind gets it; one whose kind was chosen in the UI keeps that choice)."""
+    import mlflow
+
+    exp = client.get_experiment_by_name(name)
+    if exp is None:
+        try:
+            return client.create_experiment(name, artifact_location=artifact_location,
+                                            tags={EXPERIMENT_KIND_TAG: EXPERIMENT_KIND})
+        except mlflow.exceptions.MlflowException:  # created concurrently by another run
+            exp = client.get_experiment_by_name(name)
+            if exp is None:
+                raise
+    if EXPERIMENT_KIND_TAG not in exp.tags:
+        client.set_experiment_tag(exp.experiment_id, EXPERIMENT_KIND_TAG, EXPERIMENT_KIND)
+    return exp.experiment_id
+
+
 def open_client(uri: str):
     """MlflowClient for `uri`; an SQLite store is opened under an exclusive lock on <db>.lock.
 
     Why: opening an SQLite store creates and migrates its tables, and two processes doing that at
     once (two `make experiment` on a fresh checkout) leave the database half-migrated for good:
-    every later open fails (4 of 4 simultaneous first opens did, 2026-12-21)."""
+    every later open fails (tests/test_experiment.py opens a fresh store four times at once)."""
     from mlflow.tracking import MlflowClient
 
     prefix = "sqlite:///"
@@ -102,7 +142,9 @@ def _loggable(metrics: Mapping[str, float], step: int | None) -> Iterator[tuple[
 
 
 class MlflowTracker:
-    """One MLflow run, written through MlflowClient (no global fluent state)."""
+    """One MLflow run, written through MlflowClient (no global fluent state).
+
+    `run_name` is the run's id; the name MLflow shows is run_display_name(run_name, tags)."""
 
     @_uninterrupted
     def __init__(self, uri: str | None, experiment: str, run_name: str, tags: Mapping[str, str],
@@ -123,20 +165,13 @@ class MlflowTracker:
             self.experiment_id, self.run_id = run.info.experiment_id, resume_run_id
             self._client.update_run(resume_run_id, status="RUNNING")
             return
-        exp = self._client.get_experiment_by_name(experiment)
-        if exp is None:
-            artifacts = (project_dir() / "mlartifacts").as_uri() if self.uri.startswith("sqlite") else None
-            try:
-                self.experiment_id = self._client.create_experiment(experiment,
-                                                                    artifact_location=artifacts)
-            except mlflow.exceptions.MlflowException:  # created concurrently by another run
-                self.experiment_id = self._client.get_experiment_by_name(experiment).experiment_id
-        else:
-            self.experiment_id = exp.experiment_id
+        artifacts = (project_dir() / "mlartifacts").as_uri() if self.uri.startswith("sqlite") else None
+        self.experiment_id = ensure_experiment(self._client, experiment, artifacts)
         tags = dict(tags)
         if parent_run_id is not None:
             tags["mlflow.parentRunId"] = parent_run_id
-        run = self._client.create_run(self.experiment_id, run_name=run_name, tags=tags)
+        run = self._client.create_run(self.experiment_id, run_name=run_display_name(run_name, tags),
+                                      tags=tags)
         self.run_id = run.info.run_id
 
     @_uninterrupted
