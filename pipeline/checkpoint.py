@@ -10,6 +10,8 @@ every round: a reader sees the previous round's checkpoint or this one, never ha
 from __future__ import annotations
 
 import json
+import zipfile
+import zlib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -70,32 +72,53 @@ def save_checkpoint(run_dir: Path, checkpoint: Checkpoint) -> Path:
 
 
 def load_checkpoint(run_dir: Path) -> Checkpoint:
-    """Read and check run_dir/checkpoint.npz; CheckpointError names what is wrong."""
+    """Read and check run_dir/checkpoint.npz; CheckpointError names the file and what is wrong
+    (missing, not an npz written by save_checkpoint, another schema, edited, of another size)."""
     path = Path(run_dir) / CHECKPOINT_FILE
     if not path.is_file():
         raise CheckpointError(f"no checkpoint {path}: the run never completed its set-up, or the "
                               "folder is not a run folder")
+    expected = ("header", *Checkpoint._ARRAYS)
     try:
-        with np.load(path, allow_pickle=False) as data:
+        data = np.load(path, allow_pickle=False)
+        if not isinstance(data, np.lib.npyio.NpzFile):
+            raise ValueError("a single .npy array, not an .npz archive")
+        with data:
+            missing = [name for name in expected if name not in data.files]
+            if missing:
+                raise ValueError(f"no {', '.join(missing)} in it (it holds "
+                                 f"{', '.join(data.files) or 'nothing'})")
             header = json.loads(str(data["header"]))
             arrays = {name: np.array(data[name], np.float32) for name in Checkpoint._ARRAYS}
-    except (OSError, ValueError, KeyError) as err:
-        raise CheckpointError(f"{path}: unreadable checkpoint ({err})") from None
+    except (OSError, ValueError, EOFError, zipfile.BadZipFile, zlib.error) as err:  # JSON: ValueError
+        raise CheckpointError(f"{path}: not a checkpoint this pipeline wrote, or a damaged one "
+                              f"({type(err).__name__}: {err}); the run cannot be resumed from "
+                              f"it") from None
+    if not isinstance(header, dict):
+        raise CheckpointError(f"{path}: its header is {type(header).__name__}, not a JSON object")
     if header.get("schema_version") != SCHEMA_VERSION:
         raise CheckpointError(f"{path}: schema_version {header.get('schema_version')!r}, this "
                               f"version reads {SCHEMA_VERSION}")
-    if header.get("config_hash") != config_hash(header.get("config", {})):
+    missing = [key for key in _HEADER_KEYS if key not in header]
+    if missing:
+        raise CheckpointError(f"{path}: its header has no {', '.join(missing)}")
+    if not isinstance(header["config"], dict) or header.get("config_hash") != config_hash(header["config"]):
         raise CheckpointError(f"{path}: the stored config does not match its hash (edited by hand?)")
-    chains = header["config"]["chains"]
+    chains = header["config"].get("chains")
     for name, value in arrays.items():
-        if value.shape[0] != chains:
-            raise CheckpointError(f"{path}: {name} has {value.shape[0]} chains, config.chains={chains}")
+        if value.ndim == 0 or value.shape[0] != chains:
+            raise CheckpointError(f"{path}: {name} has shape {value.shape}, config.chains={chains}")
     return Checkpoint(round_index=int(header["round_index"]), best_chain=int(header["best_chain"]),
                       initial=header["initial"], repaired=header["repaired"],
                       history=header["history"], config=header["config"], run_id=header["run_id"],
                       mlflow_run_id=header.get("mlflow_run_id"),
                       elapsed_seconds=float(header.get("elapsed_seconds", 0.0)),
                       extra=header.get("extra", {}), **arrays)
+
+
+# the header fields load_checkpoint needs (the others have defaults)
+_HEADER_KEYS = ("round_index", "best_chain", "initial", "repaired", "history", "config",
+                "config_hash", "run_id")
 
 
 def find_run_dir(runs_root: Path, run_id: str, task: str | None = None) -> Path:
