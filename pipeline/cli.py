@@ -378,9 +378,12 @@ def _main(argv: list[str] | None) -> int:
             parser.error("--print-config shows a new run's config; a resumed run's own is in "
                          "runs/<task>/<run_id>/checkpoint.npz (and its MLflow params)")
         from pipeline.coordinator import resume_experiment
+        from pipeline.progress import startup_display, terminal_console
 
+        console = terminal_console()
         try:
-            result = resume_experiment(args.resume, overrides, task=args.task)
+            with startup_display(console, f"resume {args.resume}", enabled=not args.no_progress):
+                result = resume_experiment(args.resume, overrides, task=args.task, console=console)
         except (ConfigError, CheckpointError) as err:
             print(f"error: {err}", file=sys.stderr)
             return 2
@@ -400,9 +403,15 @@ def _main(argv: list[str] | None) -> int:
         print(yaml.safe_dump(config.to_dict(), sort_keys=False))
         return 0
     from pipeline.coordinator import run_experiment
+    from pipeline.progress import startup_display, terminal_console
 
+    console = terminal_console()
+    ray_start = "Ray starts its actors, " if config.executor == "ray" else ""
     try:
-        result = run_experiment(config)
+        with startup_display(console, f"{config.task}/{config.method}",
+                             enabled=config.output.progress,
+                             text=f"setting up: {ray_start}XLA compiles the kernels..."):
+            result = run_experiment(config, console=console)
     except Interrupted as err:
         print(f"interrupted: {err}", file=sys.stderr)
         return 130

@@ -1,12 +1,61 @@
-"""What the terminal shows: one progress line per round with the figures that matter, then a summary."""
+"""What the terminal shows: a ticking line while a run starts (Ray, XLA compiles), then one
+progress line per round with the figures that matter, then a summary.
+
+Off a terminal (a log file, CI) each phase and round is one line, never hard-wrapped.
+"""
 
 from __future__ import annotations
 
-from typing import Any, Mapping
+import contextlib
+from typing import IO, Any, Iterator, Mapping
 
 from rich.console import Console
-from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+from rich.progress import (BarColumn, MofNCompleteColumn, Progress, SpinnerColumn, TextColumn,
+                           TimeElapsedColumn)
 from rich.table import Table
+
+# the start-up line shown on each console, until that console's round display replaces it
+_STARTUP: dict[int, Progress] = {}
+
+
+def terminal_console(file: IO[str] | None = None) -> Console:
+    """The console a command reports on (stderr unless `file`); off a terminal, lines are written
+    whole (rich would otherwise wrap them at 80 columns, splitting a round's figures in two)."""
+    console = Console(file=file, stderr=file is None)
+    console.soft_wrap = not console.is_terminal
+    return console
+
+
+@contextlib.contextmanager
+def startup_display(console: Console, title: str, enabled: bool = True,
+                    text: str = "setting up: XLA compiles the kernels...") -> Iterator[None]:
+    """A live line `<title> ⠋ 0:00:12 <text>` while a run sets up, its clock ticking through the
+    compiles; the round display that follows on `console` ends it (RoundDisplay.__enter__).
+    Off a terminal it is one plain line."""
+    if not enabled:
+        yield
+        return
+    if not console.is_terminal:
+        console.print(f"{title}: {text}", highlight=False, soft_wrap=True)
+        yield
+        return
+    progress = Progress(TextColumn("[bold]{task.fields[title]}"), SpinnerColumn(),
+                        TimeElapsedColumn(), TextColumn("{task.description}"), console=console,
+                        transient=True)
+    progress.add_task(text, total=None, title=title)
+    progress.start()
+    _STARTUP[id(console)] = progress
+    try:
+        yield
+    finally:
+        end_startup(console)
+
+
+def end_startup(console: Console) -> None:
+    """Take the start-up line off `console`, if one is shown."""
+    progress = _STARTUP.pop(id(console), None)
+    if progress is not None:
+        progress.stop()
 
 
 def _pct(x: float | None) -> str:
@@ -23,13 +72,15 @@ class RoundDisplay:
         self._progress = Progress(TextColumn("[bold]{task.fields[title]}"), BarColumn(),
                                   MofNCompleteColumn(), TimeElapsedColumn(),
                                   TextColumn("{task.description}"), console=self.console,
-                                  disable=not enabled, transient=False)
-        self._task = self._progress.add_task("compiling..." if first_round == 1 else
+                                  disable=not enabled or not self.console.is_terminal,
+                                  transient=False)  # off a terminal: round_done's lines instead
+        self._task = self._progress.add_task(f"round {first_round}..." if first_round == 1 else
                                              f"resuming at round {first_round}...",
                                              total=total_rounds, title=title,
                                              completed=first_round - 1)
 
     def __enter__(self):
+        end_startup(self.console)
         self._progress.__enter__()
         return self
 
@@ -44,11 +95,12 @@ class RoundDisplay:
                 f"{_pct(m.get('predicted/failure_rate'))}")
         self._progress.update(self._task, completed=round_index, description=text)
         if not self.console.is_terminal and self.enabled:
-            self.console.print(f"round {round_index}: {text}", highlight=False)
+            self.console.print(f"round {round_index}: {text}", highlight=False, soft_wrap=True)
 
 
 def print_summary(console: Console, summary: Mapping[str, Any]) -> None:
-    """The one-screen summary at the end of a run."""
+    """The one-screen summary at the end of a run (its lines whole off a terminal)."""
+    whole = not console.is_terminal
     table = Table(title=f"{summary['task']} · {summary['method']} · seed {summary['seed']} · "
                         f"run {summary['run_id']}")
     table.add_column("test set", justify="left")
@@ -65,14 +117,19 @@ def print_summary(console: Console, summary: Mapping[str, Any]) -> None:
     if verdict and verdict["verdict"] == "worse":
         console.print("[bold red]warning: the repaired policy fails more often than the initial one "
                       "on the test set (95% intervals disjoint); look at the repair settings "
-                      "(repair.step_size, repair.potential_scale) before you deploy it[/]")
+                      "(repair.step_size, repair.potential_scale) before you deploy it[/]",
+                      soft_wrap=whole)
     elif verdict:
         console.print(f"repair: {verdict['verdict']} (95% intervals of the test failure rate "
-                      f"{'disjoint' if verdict['verdict'] == 'better' else 'overlap'})")
+                      f"{'disjoint' if verdict['verdict'] == 'better' else 'overlap'})",
+                      soft_wrap=whole)
     fs = summary["failure_set"]
     console.print(f"predicted failures: {fs['failures']} of {fs['size']} chains above J* = "
-                  f"{summary['failure_level']}; mean pairwise distance {fs['mean_pairwise_distance']:.3f}")
-    console.print(f"wall time {summary['wall_time_seconds']:.1f} s · outputs {summary['run_dir']}")
+                  f"{summary['failure_level']}; mean pairwise distance {fs['mean_pairwise_distance']:.3f}",
+                  soft_wrap=whole)
+    console.print(f"wall time {summary['wall_time_seconds']:.1f} s · outputs {summary['run_dir']}",
+                  soft_wrap=whole)
     if summary.get("mlflow", {}).get("run_id"):
         console.print(f"MLflow run {summary['mlflow']['run_id']} "
-                      f"(experiment {summary['mlflow']['experiment']}): make mlflow-ui")
+                      f"(experiment {summary['mlflow']['experiment']}): make mlflow-ui",
+                      soft_wrap=whole)

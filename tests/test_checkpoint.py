@@ -85,5 +85,6 @@ def test_resuming_from_a_corrupt_checkpoint_prints_one_error_line(isolated_proje
     corrupt(save_checkpoint(run_dir, _checkpoint()))
     assert main(["experiment", "power14", "--resume", "run-a"]) == 2
     err = capsys.readouterr().err
-    assert err.startswith("error: ") and err.count("\n") == 1, err
-    assert str(run_dir / CHECKPOINT_FILE) in err and "Traceback" not in err
+    errors = [line for line in err.splitlines() if line.startswith("error: ")]
+    assert len(errors) == 1 and err.endswith(errors[0] + "\n"), err  # the start-up line before it
+    assert str(run_dir / CHECKPOINT_FILE) in errors[0] and "Traceback" not in err
