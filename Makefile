@@ -18,12 +18,13 @@ RUN ?=
 BUNDLE ?=
 POSES ?=
 
-.PHONY: setup test experiment sweep study study-report bench mlflow-ui clean help
+.PHONY: setup test test-fast experiment sweep study study-report bench mlflow-ui clean help
 .PHONY: export robotarium-analyze pretrain render docs-images
 
 help:
 	@echo "make setup                      one virtual environment (.venv) with pinned dependencies"
-	@echo "make test                       the whole test suite"
+	@echo "make test                       the whole test suite (Ray, vision compiles: long on 2 cores)"
+	@echo "make test-fast                  the fast tier: no Ray, no vision task, nothing marked slow (under 2 min on 2 cores)"
 	@echo "make experiment TASK=power57    run RADIUM (METHOD=r1|r0|gd_a|gd_r|l2c SEED=0 EXECUTOR=ray|local ARGS='rounds=5')"
 	@echo "make experiment TASK=power57 RESUME=<run_id>   continue an interrupted run from its last round"
 	@echo "make sweep TASK=power14 METHODS=r1,r0,gd_a,gd_r,l2c SEEDS=0,1,2,3   the method x seed grid on Ray"
@@ -51,6 +52,10 @@ setup: $(VENV)/.installed
 
 test: setup
 	$(PY) -m pytest -q -n 2 --dist loadgroup --no-loadscope-reorder
+
+# the markers are set in tests/conftest.py (by module, and by the tasks a test is parametrised with)
+test-fast: setup
+	$(PY) -m pytest -q -n 2 --dist loadgroup --no-loadscope-reorder -m "not ray and not vision and not slow"
 
 experiment: setup
 	$(PY) -m pipeline experiment $(TASK) \

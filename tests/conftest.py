@@ -1,15 +1,14 @@
 """Shared test set-up: fast XLA compiles, JAX's persistent compilation cache in the project
-folder, small configs.
+folder, small configs, and the markers that pick the fast tier (`make test-fast`).
 
-The suite is compile-bound (small configs, many kernels): XLA's LLVM backend optimisations are
-off for tests (measured on a test subset, cold cache: 156 s -> 95 s; the renderer's gradient
-kernels 3x faster to compile), and so are XLA:CPU's newer MLIR fusion emitters (the classic
-emitters compile the reduced highway_car gradient in 13 s instead of 21 s; the whole suite, cold
-cache, one clone: 1061 s -> 789 s wall, 1540 s -> 1111 s user CPU). Results are the same
-computations, only less optimised code; benchmarks and experiments compile with XLA's defaults
-(at full optimisation the classic emitters ran the full highway gradient 1.55x slower: 4.13 s
-against 2.66 s a call, for a compile 107 s -> 86 s; one run each, beside a sweep).
-RADIUM_TEST_FULL_XLA=1 keeps the default flags.
+The suite is compile-bound (small configs, many kernels), so tests compile with XLA's LLVM
+backend optimisations off and XLA:CPU's classic emitters instead of its MLIR fusion emitters:
+both compile faster, to the same computations in less optimised code. Benchmarks and
+experiments compile with XLA's defaults; RADIUM_TEST_FULL_XLA=1 keeps them for tests too.
+
+Markers, set here by module or by the tasks a test is parametrised with (pytest -m selects):
+`ray` (starts a local Ray cluster), `vision` (compiles a camera task's renderer and network),
+`slow` (a long end-to-end run). `make test-fast` runs the tests with none of them.
 """
 
 from __future__ import annotations
@@ -37,8 +36,32 @@ configure_jax(os.environ.get("RADIUM_JAX_CACHE_DIR") or ROOT / ".jax_cache")
 # time, not its wall time on an idle machine, sets how long it takes.
 SEPARATE_RAY_MODULES: tuple[str, ...] = ()
 # modules that share a per-process cached fixture (bundle_helpers.tiny_search_bundle: a search3v5
-# run and its export, 30-45 s) run on one worker, so it is built once
+# run and its export) run on one worker, so it is built once
 SHARED_FIXTURE_GROUPS = {"test_bundle_manifest": "search-bundle", "test_robotarium_bundle": "search-bundle"}
+
+
+# Modules whose tests start a local Ray of their own (a sweep's or a driver's), not only through
+# the ray_cluster fixture, which marks its tests wherever they are.
+RAY_MODULES = {"test_ray_executor", "test_faults", "test_sweep", "test_study"}
+# Modules about the camera tasks and the renderer: their compiles are the suite's longest.
+VISION_MODULES = {"test_car_bundle", "test_highway_tasks", "test_intersection_tasks",
+                  "test_drone_tasks", "test_grasp_tasks", "test_pretrain_check", "test_render"}
+# Tests outside those modules that are still too long for the fast tier (module::test name).
+SLOW_TESTS: set[str] = set()
+
+
+def _mark_tiers(item) -> None:
+    """Add the ray / vision / slow markers `make test-fast` leaves out (see the docstring)."""
+    from envs.registry import VISION_TASKS
+
+    module = item.module.__name__
+    params = getattr(getattr(item, "callspec", None), "params", {}).values()
+    if module in RAY_MODULES or "ray_cluster" in item.fixturenames:
+        item.add_marker(pytest.mark.ray)
+    if module in VISION_MODULES or any(isinstance(p, str) and p in VISION_TASKS for p in params):
+        item.add_marker(pytest.mark.vision)
+    if f"{module}::{item.originalname}" in SLOW_TESTS:
+        item.add_marker(pytest.mark.slow)
 
 
 def pytest_collection_modifyitems(config, items):
@@ -56,6 +79,7 @@ def pytest_collection_modifyitems(config, items):
         return "ray" if module in ray_modules else SHARED_FIXTURE_GROUPS.get(module, module)
 
     for item in items:
+        _mark_tiers(item)
         _GROUP_OF[item.nodeid] = group(item.module.__name__)
         item.add_marker(pytest.mark.xdist_group(_GROUP_OF[item.nodeid]))
 
@@ -81,8 +105,8 @@ _ray_started_here = False  # True while a Ray that ray_cluster started is up
 def ray_cluster():
     """One local Ray per group of Ray tests (start + stop cost seconds): 2 CPUs, no dashboard, a
     fixed object store. Started on first use and shut down when the worker leaves the group
-    (pytest_runtest_teardown below): an idle local Ray costs 1.6 s of CPU a minute, for the rest
-    of the session otherwise. Executors leave a Ray they did not start alone."""
+    (pytest_runtest_teardown below): an idle local Ray keeps using CPU for the rest of the
+    session otherwise. Executors leave a Ray they did not start alone."""
     global _ray_started_here
     ray = pytest.importorskip("ray")
     if not ray.is_initialized():
