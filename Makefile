@@ -38,7 +38,8 @@ help:
 	@echo "make pretrain TASK=highway CHECK=1  retrain into a temporary file and compare with the shipped one"
 	@echo "make render TASK=highway        renders/<task>-seed<S>.png: what the policy sees (SEED=0)"
 	@echo "make docs-images                docs/images/<task>.png of every vision task (seed 0), as the docs show them"
-	@echo "make bench                      benchmarks (power flow throughput, end-to-end run)"
+	@echo "make bench                      the lasting benchmarks' quick modes (about 10 min on 2 cores) into bench-results/"
+	@echo "make bench UPDATE=1             their full runs (much longer), written over benchmarks/results/ (the committed baselines)"
 	@echo "make mlflow-ui                  the MLflow dashboard on http://127.0.0.1:$(MLFLOW_PORT)"
 
 $(VENV)/.installed: requirements.lock pyproject.toml
@@ -91,29 +92,13 @@ robotarium-analyze: setup
 	@test -n "$(BUNDLE)" -a -n "$(POSES)" || { echo "usage: make robotarium-analyze BUNDLE=<bundle folder> POSES=<poses .npy>"; exit 2; }
 	$(PY) -m hardware_export.robotarium_analyze $(BUNDLE) $(POSES) $(ARGS)
 
+# make bench: each lasting benchmark's quick mode, results in bench-results/ (untracked);
+# UPDATE=1: their full runs, written over the committed baselines in benchmarks/results/
 bench: setup
-	$(PY) benchmarks/bench_powerflow.py
-	$(PY) benchmarks/bench_experiment.py
-	$(PY) benchmarks/bench_executors.py
-	$(PY) benchmarks/bench_overhead.py
-	$(PY) benchmarks/bench_fiedler.py
-	$(PY) benchmarks/bench_short_axis.py
-	$(PY) benchmarks/bench_render.py
-	$(PY) benchmarks/bench_vision.py
-	$(PY) benchmarks/bench_march.py
-	$(PY) benchmarks/bench_march_union.py
-	$(PY) benchmarks/bench_march_schedule.py
-	$(PY) benchmarks/bench_grasp_floor.py
-	$(PY) benchmarks/bench_unet_impls.py
-	$(PY) benchmarks/bench_unflatten.py
-	$(PY) benchmarks/bench_patches.py
-	$(PY) benchmarks/bench_weight_grad.py
-	$(PY) benchmarks/bench_drone_parts.py
-	$(PY) benchmarks/bench_cost_grid.py
-	$(PY) benchmarks/bench_grasp_grid.py
-	$(PY) benchmarks/bench_grasp_grid.py --reverse
-	$(PY) benchmarks/bench_eval_batch.py
-	$(PY) benchmarks/bench_eval_batch.py --measure workers
+	@echo "make bench: $(if $(filter 1,$(UPDATE)),full runs into benchmarks/results/ (much longer: each script's docstring says),quick modes into bench-results/ (about 10 minutes on 2 cores))"
+	export RADIUM_BENCH_UPDATE=$(if $(filter 1,$(UPDATE)),1,0); \
+	for script in bench_powerflow bench_experiment bench_executors bench_overhead bench_render bench_vision; do \
+		$(PY) benchmarks/$$script.py $(if $(filter 1,$(UPDATE)),,--quick) || exit 1; done
 
 mlflow-ui: setup
 	$(PY) -c "from pipeline.tracking import default_tracking_uri, open_client; open_client(default_tracking_uri())"

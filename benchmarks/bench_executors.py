@@ -7,7 +7,8 @@ and the peak of the summed RSS of the whole process tree (driver, Ray's daemons,
 sampled every 0.2 s. "cold": an empty JAX compilation cache; "warm": the cache that layout's
 cold run filled. Layouts alternate within each repeat, so slow phases of a noisy machine hit all alike;
 ratios are of medians over the warm repeats.
-Usage: .venv/bin/python benchmarks/bench_executors.py [--task power57] [--repeats 3] [key=value ...]
+Usage: .venv/bin/python benchmarks/bench_executors.py [--quick] [--task power57] [--repeats 3] [key=value ...]
+Results: bench-results/ (untracked), or benchmarks/results/ with RADIUM_BENCH_UPDATE=1 (results_dir.py).
 """
 
 from __future__ import annotations
@@ -24,6 +25,7 @@ import time
 from pathlib import Path
 
 from host_info import host_cpu
+from results_dir import results_path
 
 import psutil
 
@@ -88,8 +90,12 @@ def main() -> None:
     parser.add_argument("--task", default="power57")
     parser.add_argument("--repeats", type=int, default=3, help="warm runs per layout")
     parser.add_argument("--layouts", default=",".join(LAYOUTS))
+    parser.add_argument("--quick", action="store_true",
+                        help="make bench's check: power14, layouts local and ray_auto, 1 warm run each")
     parser.add_argument("overrides", nargs="*", help="config overrides for every run")
     args = parser.parse_args()
+    if args.quick:
+        args.task, args.layouts, args.repeats = "power14", "local,ray_auto", 1
     layouts = args.layouts.split(",")
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
@@ -118,7 +124,7 @@ def main() -> None:
     for layout in layouts:
         for key in ("wall_s_warm", "round_loop_s_warm", "wall_s_cold"):
             table[layout][f"{key}_ratio_to_{layouts[0]}"] = table[layout][key] / base[key]
-    out = ROOT / "benchmarks" / "results" / f"executors_{args.task}.json"
+    out = results_path(f"executors_{args.task}{'_quick' if args.quick else ''}.json")
     out.write_text(json.dumps({"task": args.task, "overrides": args.overrides, "cpu": host_cpu(),
                                "cpus": len(os.sched_getaffinity(0)), "medians": table,
                                "runs": rows}, indent=2))

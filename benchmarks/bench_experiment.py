@@ -2,8 +2,9 @@
 
 Each run is a fresh process (compilation, MLflow logging and file writing included), timed
 from outside, with its peak memory (max RSS). The first run starts with an empty JAX
-compilation cache, the rest with a warm one. Goal (issue 2): <= 60 s and <= 3 GB.
-Usage: .venv/bin/python benchmarks/bench_experiment.py [--task power57] [--methods r1,r0,gd_r]
+compilation cache, the rest with a warm one. Goal: <= 60 s and <= 3 GB per run.
+Usage: .venv/bin/python benchmarks/bench_experiment.py [--quick] [--task power57] [--methods r1,r0,gd_r]
+Results: bench-results/ (untracked), or benchmarks/results/ with RADIUM_BENCH_UPDATE=1 (results_dir.py).
 """
 
 from __future__ import annotations
@@ -18,6 +19,7 @@ import time
 from pathlib import Path
 
 from host_info import host_cpu
+from results_dir import results_path
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -48,8 +50,12 @@ def main() -> None:
     parser.add_argument("--task", default="power57")
     parser.add_argument("--methods", default="r1,r1,r0,gd_r",
                         help="first run is cold (empty compilation cache)")
+    parser.add_argument("--quick", action="store_true",
+                        help="make bench's check: --methods r1,r1 (one cold run, one warm)")
     parser.add_argument("extra", nargs="*", help="config overrides")
     args = parser.parse_args()
+    if args.quick:
+        args.methods = "r1,r1"
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
         project = Path(tmp)
@@ -61,7 +67,7 @@ def main() -> None:
                   f"peak {row['peak_rss_mb']:6.0f} MB | FR {row['initial']['failure_rate']:.3f} -> "
                   f"{row['repaired']['failure_rate']:.3f}, mean cost {row['initial']['mean_cost']:.3f} -> "
                   f"{row['repaired']['mean_cost']:.3f}", flush=True)
-    out = ROOT / "benchmarks" / "results" / f"experiment_{args.task}.json"
+    out = results_path(f"experiment_{args.task}{'_quick' if args.quick else ''}.json")
     out.write_text(json.dumps({"task": args.task, "overrides": args.extra, "cpu": host_cpu(),
                                "runs": rows}, indent=2))
     print(f"wrote {out}")

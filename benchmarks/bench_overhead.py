@@ -6,7 +6,8 @@ n actor calls, n results gathered and concatenated, scheduling). The in-process 
 compute for the same n chains is measured alongside, which gives the cost model of
 docs/cluster.md: a cluster with a CPU per chain does a round in about
 t_chain(1) + overhead(n), one machine in about t_local(n) / (its useful cores).
-Usage: .venv/bin/python benchmarks/bench_overhead.py [--task power57] [--actors 1,2,4,8] [--calls 30]
+Usage: .venv/bin/python benchmarks/bench_overhead.py [--quick] [--task power57] [--actors 1,2,4,8] [--calls 30]
+Results: bench-results/ (untracked), or benchmarks/results/ with RADIUM_BENCH_UPDATE=1 (results_dir.py).
 """
 
 from __future__ import annotations
@@ -18,6 +19,7 @@ import time
 from pathlib import Path
 
 from host_info import host_cpu
+from results_dir import results_path
 
 import numpy as np
 
@@ -29,7 +31,11 @@ def main() -> None:
     parser.add_argument("--task", default="power57")
     parser.add_argument("--actors", default="1,2,4,8")
     parser.add_argument("--calls", type=int, default=30)
+    parser.add_argument("--quick", action="store_true",
+                        help="make bench's check: --actors 1,2 --calls 10")
     args = parser.parse_args()
+    if args.quick:
+        args.actors, args.calls = "1,2", 10
 
     from pipeline.ray_executor import ensure_ray
 
@@ -77,7 +83,7 @@ def main() -> None:
     slope, intercept = np.polyfit(n, over, 1) if len(rows) > 1 else (0.0, float(over[0]))
     fit = {"overhead_ms_intercept": float(intercept), "overhead_ms_per_actor": float(slope)}
     print(json.dumps(fit))
-    out = ROOT / "benchmarks" / "results" / f"overhead_{args.task}.json"
+    out = results_path(f"overhead_{args.task}{'_quick' if args.quick else ''}.json")
     out.write_text(json.dumps({"task": args.task, "cpu": host_cpu(), "population": "predict",
                                "calls": args.calls,
                                "rows": rows, "fit": fit}, indent=2))

@@ -1,8 +1,9 @@
 """Power-flow throughput: JAX batched flows (with and without gradients) against pandapower runpp.
 
 Why: the power tasks' speed decides how many RADIUM rounds fit in a run; this measures it side by
-side on this machine (medians of several repeats) and writes benchmarks/results/powerflow.json.
-Run: .venv/bin/python benchmarks/bench_powerflow.py   (about 1-2 minutes on 2 cores)
+side on this machine (medians of several repeats) and writes powerflow.json.
+Run: .venv/bin/python benchmarks/bench_powerflow.py [--quick]   (about 1-2 minutes on 2 cores)
+Results: bench-results/ (untracked), or benchmarks/results/ with RADIUM_BENCH_UPDATE=1 (results_dir.py).
 """
 
 from __future__ import annotations
@@ -18,6 +19,7 @@ import warnings
 from pathlib import Path
 
 from host_info import host_cpu
+from results_dir import results_path
 
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
@@ -30,7 +32,6 @@ from envs.power.case_data import scaled_ppc  # noqa: E402
 from envs.registry import make_task  # noqa: E402
 
 REPEATS = 7
-OUT = ROOT / "benchmarks" / "results" / "powerflow.json"
 
 
 def median_time(fn, repeats: int = REPEATS) -> float:
@@ -101,6 +102,12 @@ def bench_case(name: str, case: str, batches: tuple[int, ...], gradients: bool) 
 
 
 def main() -> None:
+    import argparse
+
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--quick", action="store_true",
+                        help="make bench's check: case57 at batch 100 only (and case14)")
+    quick = parser.parse_args().quick
     t_start = time.perf_counter()
     results = {
         "machine": {"platform": platform.platform(), "python": platform.python_version(),
@@ -109,12 +116,12 @@ def main() -> None:
         "repeats": REPEATS, "statistic": "median",
         "notes": "pandapower 3.5.6 without numba (not installed), net from_ppc of the PYPOWER "
                  "case, flat start; JAX float32, 7 Newton iterations, implicit gradients.",
-        "case57": bench_case("power57", "case57", (100, 1000), gradients=True),
+        "case57": bench_case("power57", "case57", (100,) if quick else (100, 1000), gradients=True),
         "case14": bench_case("power14", "case14", (1000,), gradients=True),
     }
     results["total_seconds"] = time.perf_counter() - t_start
-    OUT.parent.mkdir(parents=True, exist_ok=True)
-    OUT.write_text(json.dumps(results, indent=2))
+    out = results_path("powerflow_quick.json" if quick else "powerflow.json")
+    out.write_text(json.dumps(results, indent=2))
 
     print(f"machine: {results['machine']['cpus']} CPUs, jax {jax.__version__}, "
           f"load {results['machine']['load_avg_1min']:.2f}; medians of {REPEATS}")
@@ -130,7 +137,7 @@ def main() -> None:
                   f"{row['grad_theta_speedup_vs_pandapower']:6.0f} {row['grad_theta_over_cost']:9.2f} "
                   f"{1e3 * row['cost_grad_phi_s']:6.1f}ms {row['grad_phi_over_cost']:9.2f} "
                   f"{row['compile_cost_s']:5.1f}/{row['compile_grad_theta_s']:4.1f}s")
-    print(f"\nwrote {OUT.relative_to(ROOT)} in {results['total_seconds']:.0f} s")
+    print(f"\nwrote {out.relative_to(ROOT)} in {results['total_seconds']:.0f} s")
 
 
 if __name__ == "__main__":

@@ -2,9 +2,10 @@
 reverse-mode gradients (implicit differentiation at hit points) w.r.t. the other cars' positions.
 
 Why: vision tasks render every simulation step, so this decides how many RADIUM rounds fit; the
-figures sit next to the throwaway prototype's and the paper's GPU numbers (spec: ecosystem §7.2).
+figures sit next to the throwaway prototype's and the paper's GPU numbers (REFERENCE below).
 Run: nice -n 10 .venv/bin/python benchmarks/bench_render.py [--quick] [--only=name,name]
 (about 3 minutes per config on 2 cores, mostly compiling the gradient)
+Results: bench-results/ (untracked), or benchmarks/results/ with RADIUM_BENCH_UPDATE=1 (results_dir.py).
 """
 
 from __future__ import annotations
@@ -18,6 +19,7 @@ import time
 from pathlib import Path
 
 from host_info import host_cpu
+from results_dir import results_path
 
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
@@ -28,7 +30,6 @@ import numpy as np  # noqa: E402
 
 from envs.render import Box, Plane, RenderConfig, Scene, car, look_at, render_rgbd  # noqa: E402
 
-OUT = ROOT / "benchmarks" / "results" / "render.json"
 REPEATS = 5
 STEPS, DT = 60, 0.1
 REFERENCE = {  # seconds per 60-step rollout
@@ -146,14 +147,13 @@ def main(quick: bool = False, only: list[str] | None = None) -> dict:
                results=results, reference=REFERENCE,
                machine=dict(platform=platform.platform(), cpus=os.cpu_count(),
                             jax=jax.__version__, device=str(jax.devices()[0])))
-    OUT.parent.mkdir(parents=True, exist_ok=True)
-    if only and OUT.exists():  # a partial run adds its configs to the earlier figures
-        earlier = json.loads(OUT.read_text())
+    path = results_path("render_quick.json" if quick else "render.json")
+    if only and path.exists():  # a partial run adds its configs to the earlier figures
+        earlier = json.loads(path.read_text())
         results = {**earlier.get("results", {}), **results}
         out["results"] = results
-    if not quick:
-        OUT.write_text(json.dumps(out, indent=2))
-        print(f"wrote {OUT}")
+    path.write_text(json.dumps(out, indent=2))
+    print(f"wrote {path}")
     return out
 
 

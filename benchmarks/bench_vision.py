@@ -1,11 +1,12 @@
 """Rollout time of every vision task, forward and with reverse-mode AD, next to the paper's GPU.
 
-Why: issue 5's speed goals on this CPU: forward <= half the paper's RTX A4000 figure, with exact
+Why: the vision tasks' speed goals on this CPU: forward <= half the paper's RTX A4000 figure, with exact
 gradients <= the paper's figure in one process and <= half of it in throughput with one
 single-threaded worker per core. A rollout = J(theta0, phi) for a prior sample (and its gradient
 w.r.t. theta and phi). Also one process with XLA on one thread (a chain actor's setting). Run:
-nice .venv/bin/python benchmarks/bench_vision.py [--tasks a,b] [--repeats 5] [--no-throughput]
-[--no-single-thread]  ->  benchmarks/results/vision.json
+nice .venv/bin/python benchmarks/bench_vision.py [--quick] [--tasks a,b] [--repeats 5] [--no-throughput]
+[--no-single-thread]  ->  vision.json (see below)
+Results: bench-results/ (untracked), or benchmarks/results/ with RADIUM_BENCH_UPDATE=1 (results_dir.py).
 """
 
 from __future__ import annotations
@@ -22,61 +23,13 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
-OUT = ROOT / "benchmarks" / "results" / "vision.json"
+from results_dir import results_path  # noqa: E402
+
 PAPER_GPU = {  # seconds per rollout on an RTX A4000 (paper, runtime table): forward, with AD
     "highway": (0.70, 1.72), "intersection": (2.22, 6.65), "drone_static": (0.39, 1.77),
     "drone_dynamic": (0.39, 1.77), "grasp_box": (0.0045, 0.0049), "grasp_mug": (0.0045, 0.0049),
 }
 SINGLE_THREAD = "--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1"
-
-
-def rerun_pinned(script: str) -> int:
-    """Run `script` again with this command line plus --pinned, single-threaded on this process's
-    last core (one throughput worker or chain actor's share); returns its exit status."""
-    core = str(sorted(os.sched_getaffinity(0))[-1])
-    return subprocess.call(["taskset", "-c", core, sys.executable, script, "--pinned", *sys.argv[1:]],
-                           env=dict(os.environ, XLA_FLAGS=SINGLE_THREAD))
-
-
-def pinned_or_rerun(script: str, pinned: bool) -> int | None:
-    """For the benchmarks that time one single-threaded process on one core (a throughput worker's
-    or a chain actor's share). Not yet pinned: rerun `script` so and return its exit status.
-    Pinned: turn on the compilation cache and return None (measure in this process)."""
-    if not pinned:
-        return rerun_pinned(script)
-    from pipeline.runtime import configure_jax
-
-    configure_jax()
-    return None
-
-
-def write_pinned_results(path: Path, benchmark: str, repeats: int, load, results: dict,
-                         **fields) -> None:
-    """write_results with what every pinned benchmark records: name, statistic, time, load."""
-    write_results(path, {"benchmark": benchmark,
-                         "statistic": f"median of {repeats}, interleaved, one core, single-threaded XLA",
-                         **fields, "measured_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
-                         "load_average_at_start": load, "results": results})
-
-
-def run_pinned_task_benchmark(script: str, doc: str, out: Path, benchmark: str, measure, describe,
-                              tasks: str, repeats: int) -> int:
-    """The main() of a pinned benchmark that measures task by task: --tasks, --repeats; one line
-    `describe(result)` per task, then the results file. measure(task_name, repeats) -> dict."""
-    parser = argparse.ArgumentParser(description=doc.splitlines()[0])
-    parser.add_argument("--repeats", type=int, default=repeats)
-    parser.add_argument("--tasks", default=tasks)
-    parser.add_argument("--pinned", action="store_true", help=argparse.SUPPRESS)
-    args = parser.parse_args()
-    if (status := pinned_or_rerun(script, args.pinned)) is not None:
-        return status  # the pinned rerun's
-    load = os.getloadavg()
-    results = {}
-    for name in args.tasks.split(","):
-        results[name] = measure(name, args.repeats)
-        print(f"{name}: {describe(results[name])}", flush=True)
-    write_pinned_results(out, benchmark, args.repeats, load, results)
-    return 0
 
 
 def _compile(fn, args) -> float:
@@ -172,6 +125,8 @@ def main() -> int:
     parser.add_argument("--no-throughput", action="store_true")
     parser.add_argument("--no-single-thread", action="store_true",
                         help="skip the one-process figures with XLA on one thread")
+    parser.add_argument("--quick", action="store_true",
+                        help="make bench's check: highway only, 3 repeats, one process (two threads)")
     parser.add_argument("--worker", help=argparse.SUPPRESS)
     parser.add_argument("--gradient-only", action="store_true", help=argparse.SUPPRESS)
     args = parser.parse_args()
@@ -181,7 +136,10 @@ def main() -> int:
             sys.stdin.readline()
         print(json.dumps(time_task(args.worker, args.repeats, args.gradient_only, barrier)))
         return 0
-    results = json.loads(OUT.read_text()).get("results", {}) if OUT.exists() else {}
+    if args.quick:
+        args.tasks, args.repeats, args.no_throughput, args.no_single_thread = "highway", 3, True, True
+    out = results_path("vision_quick.json" if args.quick else "vision.json")
+    results = json.loads(out.read_text()).get("results", {}) if out.exists() else {}
     load = os.getloadavg()
     for name in args.tasks.split(","):
         # the shared host's speed drifts by up to 2x over hours: every row says when it ran
@@ -212,7 +170,7 @@ def main() -> int:
               + (f"  (paper GPU {gpu[0]} / {gpu[1]} s)" if gpu else "")
               + f"  compile {r['compile_forward_s']:.0f} / {r['compile_with_ad_s']:.0f} s", flush=True)
         # after every task, so that a run stopped part-way keeps the rows it has measured
-        write_results(OUT, {"benchmark": "vision_rollouts", "statistic": f"median of {args.repeats}",
+        write_results(out, {"benchmark": "vision_rollouts", "statistic": f"median of {args.repeats}",
                             "load_average_at_start": load, "results": results})
     return 0
 

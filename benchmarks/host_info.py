@@ -1,7 +1,7 @@
 """The CPU a benchmark ran on, for its results file (every benchmark records it).
 
-Why: the shared host changes between sessions. On 2026-12-24 an AVX-512 host (family 26) ran
-the same code 2-2.3x faster than the host of the day before, whose CPU no result recorded.
+Why: the shared host changes between sessions, and CPUs of other families (AVX-512 or not) run
+the same code at different speeds, so a figure means little without the CPU that gave it.
 """
 
 from __future__ import annotations

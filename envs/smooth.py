@@ -28,7 +28,7 @@ def square_sum(x, axis: int = -1):
 
     Why: XLA:CPU fuses a reduction over a length-2 minor axis with its consumers (a sigmoid, a
     logsumexp) into unvectorised loops: 2-10x slower than summing by coordinate in the pairwise
-    cases of benchmarks/bench_short_axis.py (which times pairwise_square_distance, not this
+    cases of benchmarks/results/short_axis.json (which times pairwise_square_distance, not this
     function); the terms are the same, added in the same order."""
     if x.shape[axis] > SLICED_SUM_MAX:
         return jnp.sum(x * x, axis=axis)

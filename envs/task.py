@@ -119,7 +119,8 @@ def per_policy_cost_grid(cost: Callable[[Array, Array], Array]) -> Callable[[Arr
     Why: the same grouped convolutions, in the samplers' grids. It pays where the forward
     convolutions dominate the gradient: grasp's repair and failure grids per rollout 0.21-0.29x.
     Not for highway, whose gradient (patch-matrix convolution reverse passes in a 60-step scan)
-    ran 1.05-1.67x slower this way (benchmarks/bench_cost_grid.py)."""
+    ran 1.05-1.67x slower this way
+    (benchmarks/results/cost_grid_grasp_box_grasp_mug_highway_car.json)."""
     batch = shared_policy_batch(cost)
 
     def cost_grid(thetas: Array, phis: Array) -> Array:

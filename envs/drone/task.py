@@ -35,7 +35,7 @@ TASKS = {"drone_static": (5, 0), "drone_dynamic": (3, 2)}  # name: (trees, movin
 # 8 shadow steps, not 16: over open ground a shadow ray's step (its distance to the scene) grows
 # with its height, so it leaves the 2.05 m scene slab in about 6. Side by side, 8 steps took
 # 0.95x (drone_static) and 0.94x (drone_dynamic) of J's forward time with 16, and moved the RGB
-# by at most 0.20 along one trajectory (benchmarks/bench_drone_parts.py, docs/vision.md).
+# by at most 0.20 along one trajectory (benchmarks/results/drone_parts.json, docs/vision.md).
 FAST_RENDER = RenderConfig(width=32, height=32, march_steps=48, shadow_steps=8, sharpness=100.0,
                            max_dist=50.0, scene_top=SCENE_TOP, hard_min_march=True,
                            hard_min_shadow=True)
@@ -210,7 +210,8 @@ def make_drone_task(name: str, theta0: Any = "pretrained", **overrides) -> Task:
         theta_logprior=lambda th: priors.block_mean_gaussian_logpdf(th, theta0_j, net.layout, 1.0),
         phi_logprior=lambda ph: phi_logprior(cfg, ph),
         cost=cost, simulate=simulate,
-        # one CNN's weights shared by its batch: 0.59-0.68x the flat batch (bench_cost_grid.py)
+        # one CNN's weights shared by its batch: 0.59-0.68x the flat batch
+        # (benchmarks/results/cost_grid_drone_static.json)
         cost_grid=per_policy_cost_grid(cost), policy_batch=shared_policy_batch(cost),
         description=(f"Drone landing ({'moving' if cfg.n_moving else 'static'} trees): a CNN "
                      "policy on 32x32 RGB-D flies through trees in wind to the pad at the origin; "

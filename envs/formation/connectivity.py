@@ -61,7 +61,7 @@ def fiedler_value(weights):
     tridiagonalisation and bisection in plain jnp (envs.formation.tridiagonal): float32 round-off
     accurate, a disconnected graph gives lambda_2 ~ 0, ties are no problem, and no LAPACK custom
     call (two concurrent batched eighs deadlock XLA's thread pool; LAPACK was also 3-9x slower
-    for these sizes, benchmarks/bench_fiedler.py). Gradient d lambda_2 = v_2^T dL v_2."""
+    for these sizes, benchmarks/results/fiedler.json). Gradient d lambda_2 = v_2^T dL v_2."""
     n = weights.shape[-1]
     if n < 2:
         raise ValueError(f"lambda_2 needs n >= 2 nodes, got {n}")

@@ -58,7 +58,8 @@ HARD_MIN_MARCH = {"box": True, "mug": False}
 # a time. The mug, whose smooth march costs more per step: compactions after 8, 16 and 40 steps
 # (512, 128, 64 at a time), and rays whose last step was at most 1e-5 m (converging hits) stop
 # there. Its render in 0.69x the time; on 100 test samples no depth moves by 1 mm (at most
-# 7.7e-5 m, 20 of 409,600 pixels over 1e-6 m; benchmarks/bench_march_schedule.py, docs/vision.md).
+# 7.7e-5 m, 20 of 409,600 pixels over 1e-6 m; benchmarks/results/march_schedule.json,
+# docs/vision.md).
 # The box's render took 1.19x with the mug's schedule, so it keeps its one compaction.
 MARCH_SCHEDULE = {
     "box": dict(march_compact_after=16, march_chunk=256),

@@ -82,7 +82,7 @@ def make_grasp_task(name: str, render: RenderConfig | None = None, theta0="pretr
 
         Why: the render does not depend on theta, but envs.task.per_policy_cost_grid renders every
         scene once per policy inside its loop; its reverse pass then also runs once per policy.
-        One core, an actor's grids (benchmarks/bench_grasp_grid.py): the failure grid's
+        One core, an actor's grids (benchmarks/results/grasp_grid.json): the failure grid's
         value_and_grad 0.76-0.85x, the repair grid's 0.91-1.01x; equal to float32 round-off."""
         obs = jax.vmap(lambda phi: gs.observe(kind, phi, cfg))(phis)
 

@@ -196,7 +196,8 @@ def make_intersection_task(name: str = TASK_NAME, *, render: RenderConfig | None
                                                                        1.0),
         phi_logprior=phi_logprior, cost=cost, simulate=simulate,
         # the test-set batches share one policy's weights: 0.87x the flat batch; the samplers' grids
-        # were slower per policy (1.17x, 1.50x) and keep the flat batch (bench_cost_grid.py, docs/vision.md)
+        # were slower per policy (1.17x, 1.50x) and keep the flat batch
+        # (benchmarks/results/cost_grid_intersection.json, docs/vision.md)
         policy_batch=shared_policy_batch(cost),
         description=("AV intersection: a CNN policy (RGB-D 32x32 + speed -> [a, delta]) drives "
                      "the ego across an uncontrolled crossing past 3 cars whose LQR-tracked "

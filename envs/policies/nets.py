@@ -49,7 +49,7 @@ def conv2d(x: Array, w: Array, b: Array, stride: int = 1, weight_grad: str = "pa
 # "patches_t_g": patches^T @ g, which XLA:CPU runs as one dot over both arrays' first axis;
 # "g_t_patches": (g^T @ patches)^T, the product kept as it is written by an optimization barrier
 # (XLA would fold the transpose back into the first form). The U-Net's encoders run the second:
-# it is the faster there (docs/vision.md, benchmarks/bench_weight_grad.py).
+# it is the faster there (docs/vision.md, benchmarks/results/weight_grad.json).
 WEIGHT_GRADS = ("patches_t_g", "g_t_patches")
 
 
@@ -71,7 +71,8 @@ def _patches(x: Array, k: int, stride: int, ho: int, wo: int) -> Array:
     """The floats of _sliced_patches as one gather, for the weight gradients' patch matrices.
 
     Why: XLA:CPU runs the k*k slices as k*k separate copies; the U-Net's value_and_grad alone
-    ran 0.86-0.98x this way, bit for bit the same (benchmarks/bench_patches.py, docs/vision.md)."""
+    ran 0.86-0.98x this way, bit for bit the same (benchmarks/results/patches.json,
+    docs/vision.md)."""
     h, wd, c = x.shape
     rows = np.arange(ho)[:, None, None, None] * stride + np.arange(k)[None, None, :, None]
     cols = np.arange(wo)[None, :, None, None] * stride + np.arange(k)[None, None, None, :]
