@@ -18,11 +18,12 @@ RUN ?=
 BUNDLE ?=
 POSES ?=
 
-.PHONY: setup test test-fast experiment sweep study study-report bench mlflow-ui clean help
+.PHONY: setup lock test test-fast experiment sweep study study-report bench mlflow-ui clean help
 .PHONY: export robotarium-analyze pretrain render docs-images
 
 help:
-	@echo "make setup                      one virtual environment (.venv) with pinned dependencies"
+	@echo "make setup                      one virtual environment (.venv) from the hashed locks (requirements.lock, requirements-dev.lock)"
+	@echo "make lock                       regenerate both locks from pyproject.toml, keeping their versions (UPGRADE=1: newest allowed)"
 	@echo "make test                       the whole test suite (Ray, vision compiles: long on 2 cores)"
 	@echo "make test-fast                  the fast tier: no Ray, no vision task, nothing marked slow (under 2 min on 2 cores)"
 	@echo "make experiment TASK=power57    run RADIUM (METHOD=r1|r0|gd_a|gd_r|l2c SEED=0 EXECUTOR=ray|local ARGS='rounds=5')"
@@ -42,14 +43,23 @@ help:
 	@echo "make bench UPDATE=1             their full runs (much longer), written over benchmarks/results/ (the committed baselines)"
 	@echo "make mlflow-ui                  the MLflow dashboard on http://127.0.0.1:$(MLFLOW_PORT)"
 
-$(VENV)/.installed: requirements.lock pyproject.toml
+$(VENV)/.installed: requirements.lock requirements-dev.lock pyproject.toml
 	$(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install --quiet --upgrade "pip==26.3" "setuptools==80.9.0" "wheel==0.45.1"
-	$(PY) -m pip install --quiet -r requirements.lock
+	$(PY) -m pip install --quiet --require-hashes -r requirements.lock
+	$(PY) -m pip install --quiet --require-hashes -r requirements-dev.lock
 	$(PY) -m pip install --quiet --no-deps --no-build-isolation -e .
 	touch $@
 
 setup: $(VENV)/.installed
+
+# both locks from pyproject.toml, with hashes: the runtime one, then the dev extra constrained by
+# it (so both pin the same versions); the versions already locked stay unless UPGRADE=1
+UV_COMPILE = $(VENV)/bin/uv pip compile pyproject.toml --python-version 3.11 --generate-hashes \
+	--custom-compile-command "make lock" --quiet $(if $(filter 1,$(UPGRADE)),--upgrade)
+lock: setup
+	$(UV_COMPILE) -o requirements.lock
+	$(UV_COMPILE) --extra dev -c requirements.lock -o requirements-dev.lock
 
 test: setup
 	$(PY) -m pytest -q -n 2 --dist loadgroup --no-loadscope-reorder

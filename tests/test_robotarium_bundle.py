@@ -1,7 +1,7 @@
 """The Robotarium bundle of search3v5: main.py in the Robotarium's own simulator, and the analysis.
 
 The simulator is PyPI's `robotarium-python-simulator` (import package `rps`, the older API with
-`call_at_scripts_end`; pinned in requirements.lock). main.py runs headless in a subprocess, as
+`call_at_scripts_end`; pinned in requirements-dev.lock). main.py runs headless in a subprocess, as
 it would be uploaded; the current API (keyword-only constructor, `debug()`, renamed barrier
 functions) is exercised in-process through a thin stand-in built on the same simulator.
 """
@@ -25,7 +25,7 @@ from hardware_export.robotarium_analyze import analyze
 from hardware_export.robotarium_analyze import main as analyze_main
 
 rps = pytest.importorskip("rps.robotarium", reason="the Robotarium simulator (robotarium-python-"
-                          "simulator in requirements.lock) is not installed")
+                          "simulator in requirements-dev.lock) is not installed")
 
 ITERATIONS = 400  # of the ~1100 a whole game takes: enough for the robots to meet and cross
 ALLOWED_IMPORTS = {"argparse", "json", "os", "sys", "numpy", "scipy", "rps"}
