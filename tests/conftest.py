@@ -46,8 +46,27 @@ RAY_MODULES = {"test_ray_executor", "test_faults", "test_sweep", "test_study"}
 # Modules about the camera tasks and the renderer: their compiles are the suite's longest.
 VISION_MODULES = {"test_car_bundle", "test_highway_tasks", "test_intersection_tasks",
                   "test_drone_tasks", "test_grasp_tasks", "test_pretrain_check", "test_render"}
-# Tests outside those modules that are still too long for the fast tier (module::test name).
-SLOW_TESTS: set[str] = set()
+# What else is too long for the fast tier (each tens of seconds of compiling or subprocesses on
+# 2 cores, in a `make test-fast --durations` run): modules, tests that use these fixtures, and
+# single tests as module::name (all its parameters) or module::name[parameter].
+SLOW_MODULES = {"test_robotarium_bundle"}  # the Robotarium simulator runs a whole bundle
+SLOW_FIXTURES = {"small_run",  # test_experiment: power14 runs end to end
+                 "made"}  # test_bundle_manifest: a search3v5 run and its export
+SLOW_TESTS = {
+    "test_experiment::test_first_opens_of_a_fresh_sqlite_store_at_once_leave_it_usable",
+    "test_power_flow::test_implicit_gradient_matches_backprop_through_newton",
+    "test_power_flow::test_nonconverged_flow_is_finite_and_high",
+    "test_power_task::test_gradients_match_finite_differences[power57]",
+    "test_policies::test_weight_grad_forms_agree_and_are_validated",
+    "test_views::test_experiment_logs_views",
+    "test_search_tasks::test_jit_matches_eager_and_batch_matches_single",
+    "test_formation_tasks::test_jit_matches_eager_and_batch_matches_single",
+    "test_radium_core::test_jit_run_equals_run_without_jit",
+    "test_fiedler::test_jit_equals_eager_and_batch_shapes",
+    "test_fiedler::test_gradient_is_v2_outer_product[10]",
+    "test_fiedler::test_disconnected_and_repeated_eigenvalues[10]",
+    "test_fiedler::test_lowered_program_has_no_custom_call[10]",
+}
 
 
 def _mark_tiers(item) -> None:
@@ -60,8 +79,23 @@ def _mark_tiers(item) -> None:
         item.add_marker(pytest.mark.ray)
     if module in VISION_MODULES or any(isinstance(p, str) and p in VISION_TASKS for p in params):
         item.add_marker(pytest.mark.vision)
-    if f"{module}::{item.originalname}" in SLOW_TESTS:
+    if (module in SLOW_MODULES or SLOW_FIXTURES & set(item.fixturenames)
+            or {f"{module}::{item.originalname}", f"{module}::{item.name}"} & SLOW_TESTS):
         item.add_marker(pytest.mark.slow)
+
+
+def _check_tier_lists(items) -> None:
+    """Refuse a name in SLOW_TESTS or the module sets that no test has (renamed or deleted), so a
+    stale entry cannot quietly put a long test back into the fast tier; SLOW_TESTS is checked
+    in the modules that were collected (a run of one file collects only that one)."""
+    modules = {item.module.__name__ for item in items}
+    names = {f"{item.module.__name__}::{n}" for item in items for n in (item.originalname, item.name)}
+    tests = {tuple(t.split("::", 1)) for t in SLOW_TESTS}
+    stale = [f"{m}::{n}" for m, n in sorted(tests) if m in modules and f"{m}::{n}" not in names]
+    stale += [m for m in sorted(RAY_MODULES | VISION_MODULES | SLOW_MODULES)
+              if not (ROOT / "tests" / f"{m}.py").is_file()]
+    if stale:
+        raise pytest.UsageError(f"tests/conftest.py names tests that do not exist: {', '.join(stale)}")
 
 
 def pytest_collection_modifyitems(config, items):
@@ -78,6 +112,7 @@ def pytest_collection_modifyitems(config, items):
             return f"ray-{module}"
         return "ray" if module in ray_modules else SHARED_FIXTURE_GROUPS.get(module, module)
 
+    _check_tier_lists(items)
     for item in items:
         _mark_tiers(item)
         _GROUP_OF[item.nodeid] = group(item.module.__name__)
