@@ -58,6 +58,7 @@ setup: $(VENV)/.installed
 UV_COMPILE = $(VENV)/bin/uv pip compile pyproject.toml --python-version 3.11 --generate-hashes \
 	--custom-compile-command "make lock" --quiet $(if $(filter 1,$(UPGRADE)),--upgrade)
 lock: setup
+	@case "$(UPGRADE)" in ""|0|1) ;; *) echo "error: UPGRADE must be 1 or unset, got '$(UPGRADE)'"; exit 2;; esac
 	$(UV_COMPILE) -o requirements.lock
 	$(UV_COMPILE) --extra dev -c requirements.lock -o requirements-dev.lock
 
@@ -105,6 +106,7 @@ robotarium-analyze: setup
 # make bench: each lasting benchmark's quick mode, results in bench-results/ (untracked);
 # UPDATE=1: their full runs, written over the committed baselines in benchmarks/results/
 bench: setup
+	@case "$(UPDATE)" in ""|0|1) ;; *) echo "error: UPDATE must be 1 or unset, got '$(UPDATE)'"; exit 2;; esac
 	@echo "make bench: $(if $(filter 1,$(UPDATE)),full runs into benchmarks/results/ (much longer: each script's docstring says),quick modes into bench-results/ (about 10 minutes on 2 cores))"
 	export RADIUM_BENCH_UPDATE=$(if $(filter 1,$(UPDATE)),1,0); \
 	for script in bench_powerflow bench_experiment bench_executors bench_overhead bench_render bench_vision; do \
