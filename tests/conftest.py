@@ -66,6 +66,10 @@ SLOW_TESTS = {
     "test_fiedler::test_gradient_is_v2_outer_product[10]",
     "test_fiedler::test_disconnected_and_repeated_eigenvalues[10]",
     "test_fiedler::test_lowered_program_has_no_custom_call[10]",
+    "test_lapack_guard::test_tasks_without_lapack_keep_the_overlap",
+    "test_power_task::test_cost_batch_equals_vmap_cost[power57]",
+    "test_policies::test_unet_layer_impls_agree_and_are_validated",
+    "test_formation_tasks::test_fiedler_value",
 }
 
 
