@@ -19,12 +19,14 @@ BUNDLE ?=
 POSES ?=
 LOG ?=
 
-.PHONY: setup test experiment sweep study study-report bench mlflow-ui clean help
+.PHONY: setup lock test test-fast experiment sweep study study-report bench mlflow-ui clean help
 .PHONY: export robotarium-analyze car-analyze pretrain render docs-images docs-config
 
 help:
-	@echo "make setup                      one virtual environment (.venv) with pinned dependencies"
-	@echo "make test                       the whole test suite"
+	@echo "make setup                      one virtual environment (.venv) from the hashed locks (requirements.lock, requirements-dev.lock)"
+	@echo "make lock                       regenerate both locks from pyproject.toml, keeping their versions (UPGRADE=1: newest allowed)"
+	@echo "make test                       the whole test suite (Ray, vision compiles: long on 2 cores)"
+	@echo "make test-fast                  the fast tier: no Ray, no vision task, nothing marked slow (under 2 min on 2 cores)"
 	@echo "make experiment TASK=power57    run RADIUM (METHOD=r1|r0|gd_a|gd_r|l2c SEED=0 EXECUTOR=ray|local ARGS='rounds=5')"
 	@echo "make experiment TASK=power57 RESUME=<run_id>   continue an interrupted run from its last round"
 	@echo "make experiment TASK=grasp_box PROFILE=paper   the research code's settings (conf/study.yaml profiles)"
@@ -41,20 +43,35 @@ help:
 	@echo "make render TASK=highway        renders/<task>-seed<S>.png: what the policy sees (SEED=0)"
 	@echo "make docs-images                docs/images/<task>.png of every vision task (seed 0), as the docs show them"
 	@echo "make docs-config                docs/configuration.md, generated from pipeline/config.py's dataclasses"
-	@echo "make bench                      benchmarks (power flow throughput, end-to-end run)"
+	@echo "make bench                      the lasting benchmarks' quick modes (about 10 min on 2 cores) into bench-results/"
+	@echo "make bench UPDATE=1             their full runs (much longer), written over benchmarks/results/ (the committed baselines)"
 	@echo "make mlflow-ui                  the MLflow dashboard on http://127.0.0.1:$(MLFLOW_PORT)"
 
-$(VENV)/.installed: requirements.lock pyproject.toml
+$(VENV)/.installed: requirements.lock requirements-dev.lock pyproject.toml
 	$(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install --quiet --upgrade "pip==26.3" "setuptools==80.9.0" "wheel==0.45.1"
-	$(PY) -m pip install --quiet -r requirements.lock
+	$(PY) -m pip install --quiet --require-hashes -r requirements.lock
+	$(PY) -m pip install --quiet --require-hashes -r requirements-dev.lock
 	$(PY) -m pip install --quiet --no-deps --no-build-isolation -e .
 	touch $@
 
 setup: $(VENV)/.installed
 
+# both locks from pyproject.toml, with hashes: the runtime one, then the dev extra constrained by
+# it (so both pin the same versions); the versions already locked stay unless UPGRADE=1
+UV_COMPILE = $(VENV)/bin/uv pip compile pyproject.toml --python-version 3.11 --generate-hashes \
+	--custom-compile-command "make lock" --quiet $(if $(filter 1,$(UPGRADE)),--upgrade)
+lock: setup
+	@case "$(UPGRADE)" in ""|0|1) ;; *) echo "error: UPGRADE must be 1 or unset, got '$(UPGRADE)'"; exit 2;; esac
+	$(UV_COMPILE) -o requirements.lock
+	$(UV_COMPILE) --extra dev -c requirements.lock -o requirements-dev.lock
+
 test: setup
 	$(PY) -m pytest -q -n 2 --dist loadgroup --no-loadscope-reorder
+
+# the markers are set in tests/conftest.py (by module, and by the tasks a test is parametrised with)
+test-fast: setup
+	$(PY) -m pytest -q -n 2 --dist loadgroup --no-loadscope-reorder -m "not ray and not vision and not slow"
 
 experiment: setup
 	$(PY) -m pipeline experiment $(TASK) \
@@ -97,29 +114,14 @@ car-analyze: setup
 	@test -n "$(BUNDLE)" -a -n "$(LOG)" || { echo "usage: make car-analyze BUNDLE=<bundle folder> LOG=<pose log .csv>"; exit 2; }
 	$(PY) -m hardware_export.car_analyze $(BUNDLE) $(LOG) $(ARGS)
 
+# make bench: each lasting benchmark's quick mode, results in bench-results/ (untracked);
+# UPDATE=1: their full runs, written over the committed baselines in benchmarks/results/
 bench: setup
-	$(PY) benchmarks/bench_powerflow.py
-	$(PY) benchmarks/bench_experiment.py
-	$(PY) benchmarks/bench_executors.py
-	$(PY) benchmarks/bench_overhead.py
-	$(PY) benchmarks/bench_fiedler.py
-	$(PY) benchmarks/bench_short_axis.py
-	$(PY) benchmarks/bench_render.py
-	$(PY) benchmarks/bench_vision.py
-	$(PY) benchmarks/bench_march.py
-	$(PY) benchmarks/bench_march_union.py
-	$(PY) benchmarks/bench_march_schedule.py
-	$(PY) benchmarks/bench_grasp_floor.py
-	$(PY) benchmarks/bench_unet_impls.py
-	$(PY) benchmarks/bench_unflatten.py
-	$(PY) benchmarks/bench_patches.py
-	$(PY) benchmarks/bench_weight_grad.py
-	$(PY) benchmarks/bench_drone_parts.py
-	$(PY) benchmarks/bench_cost_grid.py
-	$(PY) benchmarks/bench_grasp_grid.py
-	$(PY) benchmarks/bench_grasp_grid.py --reverse
-	$(PY) benchmarks/bench_eval_batch.py
-	$(PY) benchmarks/bench_eval_batch.py --measure workers
+	@case "$(UPDATE)" in ""|0|1) ;; *) echo "error: UPDATE must be 1 or unset, got '$(UPDATE)'"; exit 2;; esac
+	@echo "make bench: $(if $(filter 1,$(UPDATE)),full runs into benchmarks/results/ (much longer: each script's docstring says),quick modes into bench-results/ (about 10 minutes on 2 cores))"
+	export RADIUM_BENCH_UPDATE=$(if $(filter 1,$(UPDATE)),1,0); \
+	for script in bench_powerflow bench_experiment bench_executors bench_overhead bench_render bench_vision; do \
+		$(PY) benchmarks/$$script.py $(if $(filter 1,$(UPDATE)),,--quick) || exit 1; done
 
 mlflow-ui: setup
 	$(PY) -c "from pipeline.tracking import default_tracking_uri, open_client; open_client(default_tracking_uri())"

@@ -1,15 +1,14 @@
 """Shared test set-up: fast XLA compiles, JAX's persistent compilation cache in the project
-folder, small configs.
+folder, small configs, and the markers that pick the fast tier (`make test-fast`).
 
-The suite is compile-bound (small configs, many kernels): XLA's LLVM backend optimisations are
-off for tests (measured on a test subset, cold cache: 156 s -> 95 s; the renderer's gradient
-kernels 3x faster to compile), and so are XLA:CPU's newer MLIR fusion emitters (the classic
-emitters compile the reduced highway_car gradient in 13 s instead of 21 s; the whole suite, cold
-cache, one clone: 1061 s -> 789 s wall, 1540 s -> 1111 s user CPU). Results are the same
-computations, only less optimised code; benchmarks and experiments compile with XLA's defaults
-(at full optimisation the classic emitters ran the full highway gradient 1.55x slower: 4.13 s
-against 2.66 s a call, for a compile 107 s -> 86 s; one run each, beside a sweep).
-RADIUM_TEST_FULL_XLA=1 keeps the default flags.
+The suite is compile-bound (small configs, many kernels), so tests compile with XLA's LLVM
+backend optimisations off and XLA:CPU's classic emitters instead of its MLIR fusion emitters:
+both compile faster, to the same computations in less optimised code. Benchmarks and
+experiments compile with XLA's defaults; RADIUM_TEST_FULL_XLA=1 keeps them for tests too.
+
+Markers, set here by module or by the tasks a test is parametrised with (pytest -m selects):
+`ray` (starts a local Ray cluster), `vision` (compiles a camera task's renderer and network),
+`slow` (a long end-to-end run). `make test-fast` runs the tests with none of them.
 """
 
 from __future__ import annotations
@@ -42,6 +41,68 @@ SHARED_FIXTURE_GROUPS = {"test_bundle_manifest": "search-bundle", "test_robotari
                          "test_car_bundle": "car-bundle", "test_car_analyze": "car-bundle"}
 
 
+# Modules whose tests start a local Ray of their own (a sweep's or a driver's), not only through
+# the ray_cluster fixture, which marks its tests wherever they are.
+RAY_MODULES = {"test_ray_executor", "test_faults", "test_sweep", "test_study"}
+# Modules about the camera tasks and the renderer: their compiles are the suite's longest.
+VISION_MODULES = {"test_car_bundle", "test_highway_tasks", "test_intersection_tasks",
+                  "test_drone_tasks", "test_grasp_tasks", "test_pretrain_check", "test_render"}
+# What else is too long for the fast tier (each tens of seconds of compiling or subprocesses on
+# 2 cores, in a `make test-fast --durations` run): modules, tests that use these fixtures, and
+# single tests as module::name (all its parameters) or module::name[parameter].
+SLOW_MODULES = {"test_robotarium_bundle"}  # the Robotarium simulator runs a whole bundle
+SLOW_FIXTURES = {"small_run",  # test_experiment: power14 runs end to end
+                 "made"}  # test_bundle_manifest: a search3v5 run and its export
+SLOW_TESTS = {
+    "test_experiment::test_first_opens_of_a_fresh_sqlite_store_at_once_leave_it_usable",
+    "test_power_flow::test_implicit_gradient_matches_backprop_through_newton",
+    "test_power_flow::test_nonconverged_flow_is_finite_and_high",
+    "test_power_task::test_gradients_match_finite_differences[power57]",
+    "test_policies::test_weight_grad_forms_agree_and_are_validated",
+    "test_views::test_experiment_logs_views",
+    "test_search_tasks::test_jit_matches_eager_and_batch_matches_single",
+    "test_formation_tasks::test_jit_matches_eager_and_batch_matches_single",
+    "test_radium_core::test_jit_run_equals_run_without_jit",
+    "test_fiedler::test_jit_equals_eager_and_batch_shapes",
+    "test_fiedler::test_gradient_is_v2_outer_product[10]",
+    "test_fiedler::test_disconnected_and_repeated_eigenvalues[10]",
+    "test_fiedler::test_lowered_program_has_no_custom_call[10]",
+    "test_lapack_guard::test_tasks_without_lapack_keep_the_overlap",
+    "test_power_task::test_cost_batch_equals_vmap_cost[power57]",
+    "test_policies::test_unet_layer_impls_agree_and_are_validated",
+    "test_formation_tasks::test_fiedler_value",
+}
+
+
+def _mark_tiers(item) -> None:
+    """Add the ray / vision / slow markers `make test-fast` leaves out (see the docstring)."""
+    from envs.registry import VISION_TASKS
+
+    module = item.module.__name__
+    params = getattr(getattr(item, "callspec", None), "params", {}).values()
+    if module in RAY_MODULES or "ray_cluster" in item.fixturenames:
+        item.add_marker(pytest.mark.ray)
+    if module in VISION_MODULES or any(isinstance(p, str) and p in VISION_TASKS for p in params):
+        item.add_marker(pytest.mark.vision)
+    if (module in SLOW_MODULES or SLOW_FIXTURES & set(item.fixturenames)
+            or {f"{module}::{item.originalname}", f"{module}::{item.name}"} & SLOW_TESTS):
+        item.add_marker(pytest.mark.slow)
+
+
+def _check_tier_lists(items) -> None:
+    """Refuse a name in SLOW_TESTS or the module sets that no test has (renamed or deleted), so a
+    stale entry cannot quietly put a long test back into the fast tier; SLOW_TESTS is checked
+    in the modules that were collected (a run of one file collects only that one)."""
+    modules = {item.module.__name__ for item in items}
+    names = {f"{item.module.__name__}::{n}" for item in items for n in (item.originalname, item.name)}
+    tests = {tuple(t.split("::", 1)) for t in SLOW_TESTS}
+    stale = [f"{m}::{n}" for m, n in sorted(tests) if m in modules and f"{m}::{n}" not in names]
+    stale += [m for m in sorted(RAY_MODULES | VISION_MODULES | SLOW_MODULES)
+              if not (ROOT / "tests" / f"{m}.py").is_file()]
+    if stale:
+        raise pytest.UsageError(f"tests/conftest.py names tests that do not exist: {', '.join(stale)}")
+
+
 def pytest_collection_modifyitems(config, items):
     """`make test` runs two pytest-xdist workers (`--dist loadgroup --no-loadscope-reorder`): the
     suite is compile-bound and one XLA compile keeps one core busy. Each module stays on one worker
@@ -56,7 +117,9 @@ def pytest_collection_modifyitems(config, items):
             return f"ray-{module}"
         return "ray" if module in ray_modules else SHARED_FIXTURE_GROUPS.get(module, module)
 
+    _check_tier_lists(items)
     for item in items:
+        _mark_tiers(item)
         _GROUP_OF[item.nodeid] = group(item.module.__name__)
         item.add_marker(pytest.mark.xdist_group(_GROUP_OF[item.nodeid]))
 
@@ -82,8 +145,8 @@ _ray_started_here = False  # True while a Ray that ray_cluster started is up
 def ray_cluster():
     """One local Ray per group of Ray tests (start + stop cost seconds): 2 CPUs, no dashboard, a
     fixed object store. Started on first use and shut down when the worker leaves the group
-    (pytest_runtest_teardown below): an idle local Ray costs 1.6 s of CPU a minute, for the rest
-    of the session otherwise. Executors leave a Ray they did not start alone."""
+    (pytest_runtest_teardown below): an idle local Ray keeps using CPU for the rest of the
+    session otherwise. Executors leave a Ray they did not start alone."""
     global _ray_started_here
     ray = pytest.importorskip("ray")
     if not ray.is_initialized():
