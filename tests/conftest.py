@@ -45,12 +45,14 @@ SHARED_FIXTURE_GROUPS = {"test_bundle_manifest": "search-bundle", "test_robotari
 # the ray_cluster fixture, which marks its tests wherever they are.
 RAY_MODULES = {"test_ray_executor", "test_faults", "test_sweep", "test_study"}
 # Modules about the camera tasks and the renderer: their compiles are the suite's longest.
-VISION_MODULES = {"test_car_bundle", "test_highway_tasks", "test_intersection_tasks",
+VISION_MODULES = {"test_car_bundle", "test_car_analyze", "test_highway_tasks", "test_intersection_tasks",
                   "test_drone_tasks", "test_grasp_tasks", "test_pretrain_check", "test_render"}
 # What else is too long for the fast tier (each tens of seconds of compiling or subprocesses on
 # 2 cores, in a `make test-fast --durations` run): modules, tests that use these fixtures, and
 # single tests as module::name (all its parameters) or module::name[parameter].
-SLOW_MODULES = {"test_robotarium_bundle"}  # the Robotarium simulator runs a whole bundle
+SLOW_MODULES = {"test_robotarium_bundle",  # the Robotarium simulator runs a whole bundle
+                "test_robotarium_startup",  # the barrier certificate's QP at every start-up step
+                "test_predict"}  # three power14 runs end to end
 SLOW_FIXTURES = {"small_run",  # test_experiment: power14 runs end to end
                  "made"}  # test_bundle_manifest: a search3v5 run and its export
 SLOW_TESTS = {
