@@ -203,9 +203,8 @@ class RayConfig:
     # re-seeds it from the last completed round and runs that round again
     max_restarts: int = 3
     # bind actor k of each population to core k after start-up: "auto" = only on a local Ray
-    # this run started (a shared node is the scheduler's business). Off by default: it sped up
-    # a bare 5-chain kernel 1.35x but not whole power57 runs, where the coordinator's own work
-    # needs the same cores (docs/cluster.md)
+    # this run started (a shared node is the scheduler's business). Off by default: whole runs
+    # gain nothing where the coordinator's own work needs the same cores (docs/cluster.md)
     pin_cpus: BoolOrAuto = False
 
     def validate(self, prefix: str) -> None:

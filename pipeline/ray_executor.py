@@ -52,12 +52,11 @@ from pipeline.tuning import KernelOptions, as_numpy, concatenate_chains, slice_c
 from radium_core.methods import Method
 from radium_core.rounds import RoundSettings
 
-# Partial help against XLA sizing its thread pool to every host core (ecosystem notes §3.5).
+# One XLA thread per actor: XLA:CPU otherwise sizes its thread pool to every host core.
 ACTOR_XLA_FLAGS = "--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1"
 OBJECT_STORE_BYTES = 256 * 1024**2  # positions and per-chain figures only: small and fixed
 # Ray pre-starts one idle default worker per CPU. Chain actors and sweep cells run with their own
-# runtime_env, so those never serve them: they only cost start-up and idle CPU (measured on a
-# 2-CPU local Ray: 7.4 s -> 5.1 s of CPU to start, 2.5 -> 1.6 s of CPU per idle minute).
+# runtime_env, so those never serve them: they only cost start-up and idle CPU.
 LOCAL_RAY_SYSTEM_CONFIG = {"enable_worker_prestart": False, "prestart_worker_first_driver": False}
 
 log = logging.getLogger(__name__)
@@ -145,8 +144,8 @@ def chain_blocks(num_chains: int, chains_per_actor: int | str, cluster_cpus: flo
 def pin_to_cpu(cpu: int | None) -> None:
     """Bind every thread of this process to core `cpu` (None: leave the OS scheduler alone).
 
-    Measured here: two unpinned XLA processes each ran a 5-chain power57 round 1.35x slower than
-    two processes pinned to separate cores. Only used on a local Ray that this run started.
+    Two unpinned XLA processes on two cores can slow each other down; pinning keeps each on its
+    own core. Only used on a local Ray that this run started (ray.pin_cpus).
     """
     if cpu is None or not hasattr(os, "sched_setaffinity"):
         return

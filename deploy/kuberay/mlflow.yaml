@@ -1,5 +1,5 @@
 # The MLflow tracking server the coordinator (and only the coordinator) logs to.
-# One worker process is enough for one coordinator per run (ecosystem notes: 0.37 GB).
+# One worker process is enough for one coordinator per run.
 apiVersion: apps/v1
 kind: Deployment
 metadata:

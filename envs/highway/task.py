@@ -258,7 +258,8 @@ def build_task(cfg: HighwayConfig, theta0: Any = "pretrained") -> Task:
                    "ego_car_drawn": False},
         "render": dataclasses.asdict(r), "light_dir": list(cfg.light_dir),
         "network": net_info, "theta_dim": layout.size, "theta0": weights_info.get("method", "?"),
-        "theta_prior": "block-mean Gaussian around theta0, scale 1.0 (spec 1.9)",
+        "theta_prior": "block-mean Gaussian around theta0, scale 1.0 (the research code's; "
+                       "theta_prior.kind=gaussian replaces it)",
     }
     if cfg.name == "highway":
         metadata["network_note"] = ("actor only (53,123): the reference's 63,525 include a critic "
