@@ -25,8 +25,14 @@ from pipeline.ray_executor import actor_num_cpus, chain_blocks  # noqa: E402
 
 SMALL = ["executor=local", "rounds=3", "steps_per_round=3", "quench_rounds=1", "evaluation.test_set_size=64",
          "tracking.enabled=false", "output.progress=false"]
+# Fixed steps: a chain's path then depends on its accept decisions and proposals only, and the
+# executors agree to float32 round-off. Adapted steps feed each step's acceptance probability,
+# whose round-off differs between batch shapes, back into the step (test_adapted_steps_...).
+FIXED_STEPS = ["repair.step_size=1e-6", "predict.step_size=1e-2"]
 RTOL, ATOL = 1e-5, 1e-6
 ACCEPTANCE_ATOL = 1e-4
+# exp of a float32 difference of log-densities in the hundreds: round-off of about 1e-3 relative
+METROPOLIS_ATOL = 1e-3
 
 
 @pytest.fixture(scope="module")
@@ -42,7 +48,7 @@ def project(tmp_path_factory):
 def local_runs(project):
     """executor=local reference runs, by chain count (4 chains and 3 steps per round: the kernels of
     test_experiment and test_faults, from the compilation cache if they ran first)."""
-    return {n: run_experiment(load_config("power14", SMALL + [f"chains={n}"])) for n in (2, 4)}
+    return {n: run_experiment(load_config("power14", SMALL + FIXED_STEPS + [f"chains={n}"])) for n in (2, 4)}
 
 
 def _numbers(tree, prefix=""):
@@ -52,27 +58,28 @@ def _numbers(tree, prefix=""):
         return {k: v for key, sub in tree.items() for k, v in _numbers(sub, f"{prefix}{key}.").items()}
     if isinstance(tree, (list, tuple)):
         return {k: v for i, sub in enumerate(tree) for k, v in _numbers(sub, f"{prefix}{i}.").items()}
-    if isinstance(tree, str):
+    if tree is None or isinstance(tree, str):
         return {}
     return {prefix.rstrip("."): tree}
 
 
-def assert_same_run(got, want):
-    np.testing.assert_allclose(got.final_theta, want.final_theta, rtol=RTOL, atol=ATOL)
-    np.testing.assert_allclose(got.final_phis, want.final_phis, rtol=RTOL, atol=ATOL)
+def assert_same_run(got, want, rtol=RTOL):
+    np.testing.assert_allclose(got.final_theta, want.final_theta, rtol=rtol, atol=ATOL)
+    np.testing.assert_allclose(got.final_phis, want.final_phis, rtol=rtol, atol=ATOL)
     assert got.summary["final_policy_chain"] == want.summary["final_policy_chain"]
     for part in ("initial", "repaired", "failure_set", "step_sizes"):
         g, w = _numbers(got.summary[part]), _numbers(want.summary[part])
         assert g.keys() == w.keys()
         for key in w:
-            np.testing.assert_allclose(g[key], w[key], rtol=RTOL, atol=ATOL, err_msg=f"{part}.{key}")
+            np.testing.assert_allclose(g[key], w[key], rtol=rtol, atol=ATOL, err_msg=f"{part}.{key}")
     g, w = (pd.read_csv(r.run_dir / "rounds.csv") for r in (got, want))
     assert list(g.columns) == list(w.columns) and len(g) == len(w) == got.summary["config"]["rounds"]
     for column in w.columns:
         if not column.startswith(("time/", "faults/")):
-            atol = ACCEPTANCE_ATOL if column.endswith("acceptance_rate") else ATOL
+            atol = (ACCEPTANCE_ATOL if column.endswith("acceptance_rate") else
+                    METROPOLIS_ATOL if column.endswith("metropolis_probability") else ATOL)
             np.testing.assert_allclose(g[column].to_numpy(float), w[column].to_numpy(float),
-                                       rtol=RTOL, atol=atol, err_msg=column)
+                                       rtol=rtol, atol=atol, err_msg=column)
 
 
 @pytest.mark.parametrize("chains,chains_per_actor,blocks", [
@@ -85,8 +92,8 @@ def assert_same_run(got, want):
     (2, "auto", 2),
 ])
 def test_ray_matches_local(ray_cluster, local_runs, chains, chains_per_actor, blocks):
-    config = load_config("power14", SMALL + [f"chains={chains}", "executor=ray",
-                                             f"ray.chains_per_actor={chains_per_actor}"])
+    config = load_config("power14", SMALL + FIXED_STEPS + [f"chains={chains}", "executor=ray",
+                                                           f"ray.chains_per_actor={chains_per_actor}"])
     result = run_experiment(config)
     assert result.summary["executor"] == "ray"
     assert json.loads((result.run_dir / "summary.json").read_text())["config"]["ray"] == {
@@ -100,6 +107,17 @@ def test_ray_matches_local(ray_cluster, local_runs, chains, chains_per_actor, bl
         assert (rounds[f"time/{population}_overhead_seconds"] >= 0).all()
     assert_same_run(result, local_runs[chains])
     assert ray.is_initialized()  # the session's cluster is not the executor's to shut down
+
+
+def test_adapted_steps_agree_across_executors_to_their_round_off(ray_cluster, project):
+    """step_size auto, one chain per actor against both chains in one local batch: the adapted
+    steps, positions and figures agree to 1e-3 relative (the acceptance probabilities' round-off
+    fed through dual averaging), and the chains take the same decisions."""
+    adapted = SMALL + ["chains=2"]
+    want = run_experiment(load_config("power14", adapted))
+    got = run_experiment(load_config("power14", adapted + ["executor=ray", "ray.chains_per_actor=1"]))
+    assert got.summary["step_sizes"]["repair"]["mode"] == "auto"
+    assert_same_run(got, want, rtol=1e-3)
 
 
 def test_chain_blocks_rule():
