@@ -124,7 +124,7 @@ bench: setup
 		$(PY) benchmarks/$$script.py $(if $(filter 1,$(UPDATE)),,--quick) || exit 1; done
 
 mlflow-ui: setup
-	$(PY) -c "from pipeline.tracking import default_tracking_uri, open_client; open_client(default_tracking_uri())"
+	$(PY) -c "from pipeline.tracking import default_tracking_uri, print_runs_table_links; print_runs_table_links(default_tracking_uri(), 'http://127.0.0.1:$(MLFLOW_PORT)')"
 	MLFLOW_SERVER_ENABLE_JOB_EXECUTION=false $(VENV)/bin/mlflow ui --backend-store-uri sqlite:///mlflow.db \
 		--host 127.0.0.1 --port $(MLFLOW_PORT) --workers 1
 

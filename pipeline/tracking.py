@@ -322,3 +322,14 @@ def make_tracker(enabled: bool, uri: str | None, experiment: str, run_name: str,
         return NullTracker()
     return MlflowTracker(uri, experiment, run_name, tags, resume_run_id=resume_run_id,
                          parent_run_id=parent_run_id)
+
+
+def print_runs_table_links(uri: str, base_url: str) -> None:
+    """Print each experiment's address that opens on its runs table: MLflow 3.18 opens an
+    experiment on its GenAI overview in a browser that has not chosen "Model training" yet."""
+    client = open_client(uri)
+    for experiment in client.search_experiments():
+        if experiment.name == "Default":
+            continue
+        print(f"{experiment.name}: {base_url}/#/experiments/{experiment.experiment_id}"
+              "?workflowType=machine_learning")

@@ -43,3 +43,15 @@ def test_a_run_whose_tags_do_not_say_what_ran_keeps_its_given_name():
         == "sweep-20260101-x"
     assert run_display_name("pretrain-highway-seed0", {"task": "highway"}) == "pretrain-highway-seed0"
     assert run_display_name("x", {"task": "power57", "method": "gd_a", "seed": "0"}) == "power57-gd_a-s0"
+
+
+def test_make_mlflow_ui_prints_the_address_of_each_runs_table(isolated_project, capsys):
+    from pipeline.tracking import print_runs_table_links
+
+    uri = f"sqlite:///{isolated_project / 'mlflow.db'}"
+    tracker = MlflowTracker(uri, "radium-power14", "20260101-x", EXPERIMENT_TAGS)
+    print_runs_table_links(uri, "http://127.0.0.1:5000")
+    out = capsys.readouterr().out
+    assert (f"radium-power14: http://127.0.0.1:5000/#/experiments/{tracker.experiment_id}"
+            "?workflowType=machine_learning") in out
+    assert "Default" not in out
