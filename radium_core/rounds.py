@@ -20,6 +20,11 @@ from radium_core.methods import Method
 Array = jax.Array
 
 
+# While adapting, kernels without an MH test keep a move only if MALA would accept it with at
+# least this probability (make_parametric_population_update).
+WARMUP_KEEP_PROBABILITY = 0.01
+
+
 class RoundSettings(NamedTuple):
     """Per-population settings of one round (one set for repair, one for predict)."""
 
@@ -139,8 +144,18 @@ def make_parametric_population_update(problem: Any, method: Method, steps_per_ro
 
         def one_step(carry, keys_now):
             state, tuning, accept_sum, probability_sum, nan_count = carry
+            previous = state
             state, info = kernel(keys_now, state, logdensity_fn, tuning.step_size, stochastic,
                                  numbers.scale)
+            if not method.use_mh:
+                # while its step is still being tuned, a kernel without an accept test (GD, ULA,
+                # L2C) does not keep a move that MALA would all but refuse: a step far too large
+                # would otherwise throw the chain away before adaptation has shrunk it
+                keep = jnp.logical_or(~adapt, info.metropolis_probability >= WARMUP_KEEP_PROBABILITY)
+                state = jax.tree_util.tree_map(
+                    lambda new, old: jnp.where(keep.reshape(keep.shape + (1,) * (new.ndim - 1)), new, old),
+                    state, previous)
+                info = info._replace(is_accepted=info.is_accepted & keep)
             adapted = adaptation.update(tuning.dual_averaging, info.metropolis_probability,
                                         numbers.target_acceptance)
             dual_averaging = jax.tree_util.tree_map(lambda new, old: jnp.where(adapt, new, old),

@@ -361,3 +361,21 @@ def test_a_per_round_loop_of_jitted_updates_reproduces_make_radium(traces):
                           (phi_ld, trace.phi_logdensity)):
             np.testing.assert_allclose(np.asarray(got), np.asarray(want[i - 1]), rtol=1e-5, atol=1e-5)
     assert repair._cache_size() <= compiled[0] + 1 and predict._cache_size() <= compiled[1] + 1  # one per shape
+
+
+@pytest.mark.parametrize("name", ["gd_a", "l2c"])
+def test_kernels_without_an_accept_test_keep_no_wild_move_while_adapting(name):
+    """A step far too large: while adapting, GD and L2C keep only moves MALA would not refuse
+    outright (the chain stays put and the step shrinks); with the step fixed, they take it."""
+    method = methods.get_method(name)
+    update = fast_jit(rounds.make_parametric_population_update(PROBLEM, method, 3, keys_lib.REPAIR))
+    thetas, phis = (jax.random.normal(jax.random.PRNGKey(i), (RADIUM_N, 2)) for i in (8, 9))
+    keys = keys_lib.chain_round_keys(0, keys_lib.REPAIR, jnp.arange(RADIUM_N), 1)
+    numbers = rounds.SamplerNumbers(*(np.float32(v) for v in rounds.sampler_numbers(SETTINGS, 2)))
+    huge = rounds.fixed_tuning(np.full(RADIUM_N, 1e4, np.float32))
+    adapted, _, info, tuning = update(keys, thetas, phis, 1.0, True, numbers, huge, True)
+    fixed, *_ = update(keys, thetas, phis, 1.0, True, numbers, huge, False)
+    assert np.abs(np.asarray(adapted) - np.asarray(thetas)).max() < 1e2
+    assert np.abs(np.asarray(fixed) - np.asarray(thetas)).max() > 1e2
+    assert np.all(np.asarray(tuning.step_size) < 1e4)
+    assert rounds.WARMUP_KEEP_PROBABILITY == 0.01
