@@ -2,9 +2,10 @@
 
 Defaults to a SQLite store in the project folder (MLflow 3.18 refuses the ./mlruns file store)
 with file artifacts under <project dir>/mlartifacts; nothing needs to be started by hand.
-Experiments are tagged as classic model development, so the MLflow UI opens them on the runs
-table (untagged, MLflow 3.x opens them in its GenAI traces view), and runs are named after
-what they ran (`<task>-<method>-s<seed>-<executor>`), so the table tells them apart.
+Experiments are tagged as classic model development, and `make mlflow-ui` prints each one's
+runs-table address (a browser that has not chosen "Model training" opens MLflow 3.18 on its GenAI
+overview whatever the tag); runs are named after what they ran (`<task>-<method>-s<seed>-
+<executor>`), so the table tells them apart.
 """
 
 from __future__ import annotations
@@ -27,8 +28,9 @@ def default_tracking_uri() -> str:
     return f"sqlite:///{project_dir() / 'mlflow.db'}"
 
 
-# The experiment tag MLflow's UI reads to choose an experiment's first screen, and the value
-# (its enum ExperimentKind) that opens the runs table rather than the GenAI traces view.
+# The experiment tag that marks an experiment as classic model development (MLflow's enum
+# ExperimentKind); the UI's first screen follows the address's workflowType, then the browser's
+# last choice, so print_runs_table_links gives the address that opens the runs table.
 EXPERIMENT_KIND_TAG = "mlflow.experimentKind"
 EXPERIMENT_KIND = "custom_model_development"
 
