@@ -79,6 +79,11 @@ def load_checkpoint(run_dir: Path) -> Checkpoint:
         raise CheckpointError(f"no checkpoint {path}: the run never completed its set-up, or the "
                               "folder is not a run folder")
     expected = ("header", *Checkpoint._ARRAYS)
+    with open(path, "rb") as f:
+        magic = f.read(4)
+    if magic != b"PK\x03\x04":  # numpy would guess a pickle and suggest loading it unsafely
+        raise CheckpointError(f"{path}: not a checkpoint this pipeline wrote, or a damaged one "
+                              f"(not an .npz archive); the run cannot be resumed from it")
     try:
         data = np.load(path, allow_pickle=False)
         if not isinstance(data, np.lib.npyio.NpzFile):
