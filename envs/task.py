@@ -112,7 +112,7 @@ def shared_policy_batch(cost: Callable[[Array, Array], Array]) -> Callable[[Arra
     Why: vmapped with a copy of the weights per example, every convolution of a network policy
     becomes a per-example (grouped) one, which XLA:CPU runs several times slower than one
     convolution on a batch of images (test-set evaluation per rollout, one core: grasp
-    0.20-0.38x, highway 0.66x; benchmarks/bench_cost_grid.py)."""
+    0.20-0.38x, highway 0.66x; benchmarks/results/cost_grid_*.json)."""
     return jax.vmap(cost, in_axes=(None, 0))
 
 

@@ -198,11 +198,11 @@ def test_weight_grad_forms_agree_and_are_validated():
 
 
 def test_unet_layer_impls_agree_and_are_validated():
-    """The U-Net with its decoder choices is the same function, value and gradient, as
-    with the implementations of before 2026-12-22; unknown choices are errors naming the options."""
-    from envs.policies.nets import UNET_LAYER_IMPLS_BEFORE_2026_12_22
+    """The U-Net with its decoder choices is the same function, value and gradient, as with
+    XLA's implementation everywhere; unknown choices are errors naming the options."""
+    from envs.policies.nets import UNET_LAYER_IMPLS_XLA
 
-    now, before = make_unet(), make_unet(layer_impls=UNET_LAYER_IMPLS_BEFORE_2026_12_22)
+    now, before = make_unet(), make_unet(layer_impls=UNET_LAYER_IMPLS_XLA)
     flat = now.init(jax.random.PRNGKey(3))
     image = jax.random.uniform(jax.random.PRNGKey(4), (64, 64, 1))
 
@@ -214,7 +214,7 @@ def test_unet_layer_impls_agree_and_are_validated():
         for u, v in zip(jax.tree_util.tree_leaves(a), jax.tree_util.tree_leaves(b)):
             np.testing.assert_allclose(u, v, rtol=2e-5, atol=1e-6)
     with pytest.raises(ValueError, match="allowed"):
-        make_unet(layer_impls=dict(UNET_LAYER_IMPLS_BEFORE_2026_12_22, dec0="fft")).apply(flat, image)
+        make_unet(layer_impls=dict(UNET_LAYER_IMPLS_XLA, dec0="fft")).apply(flat, image)
     with pytest.raises(ValueError, match="need"):
         make_unet(layer_impls={"dec0": "xla"})
 

@@ -18,7 +18,7 @@ INVERSE_ITERATIONS = 2
 
 def _matvec(a, x):
     """a: (r, c, B), x: (c, B) -> (r, B). A sum of c slices: XLA:CPU reduces over a middle axis
-    much more slowly than it adds slices (benchmarks/bench_fiedler.py times the whole lambda_2)."""
+    much more slowly than it adds slices (benchmarks/results/fiedler.json: the whole lambda_2 timed)."""
     return sum(a[:, j] * x[j] for j in range(a.shape[1]))
 
 

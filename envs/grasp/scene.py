@@ -52,7 +52,7 @@ FINGERS = {"mug": ((0.45, 0.05, 0.21), (0.45, -0.05, 0.21)),
 # and J stays within 0.3 %; 19 of 4.1 M pixels move by over 1 mm (silhouette rays that pass within
 # the hit tolerance). Not the mug: the smooth union's 2 cm fillet where the handle meets the cup
 # turns rays that graze it into misses under the exact min (609 of 409,600 pixels over 1 mm on
-# 100 test samples, up to 1.3 m; benchmarks/bench_march_union.py).
+# 100 test samples, up to 1.3 m; benchmarks/results/march_union.json).
 HARD_MIN_MARCH = {"box": True, "mug": False}
 # Which rays march on when (trace.march). The box: after 16 steps the rays still moving, 256 at
 # a time. The mug, whose smooth march costs more per step: compactions after 8, 16 and 40 steps

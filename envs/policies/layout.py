@@ -23,7 +23,7 @@ def split_flat(flat: jnp.ndarray, sizes: tuple[int, ...]) -> tuple[jnp.ndarray, 
 
     Why a custom reverse pass: JAX transposes each slice into a zero-padded full-length vector
     and adds them up, one (size,) add per piece; XLA:CPU ran that as 17 passes over the U-Net's
-    266,247 weights (benchmarks/bench_unflatten.py). The pieces tile the vector, so the
+    266,247 weights (benchmarks/results/unflatten.json). The pieces tile the vector, so the
     cotangent is their concatenation: the same floats (x + 0 = x), in one pass."""
     if sum(sizes) != flat.shape[-1]:
         raise ValueError(f"split_flat: sizes sum to {sum(sizes)}, the last axis has {flat.shape[-1]}")

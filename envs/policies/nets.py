@@ -145,7 +145,7 @@ def _conv_transpose_by_matmul(x: Array, w: Array, stride: int) -> Array:
 
     Why: XLA:CPU runs a transposed convolution over the stride-dilated input, mostly on zeros; for
     the U-Net's 3 x 3 -> 11 x 11 and 29 x 29 -> 63 x 63 layers one matmul is the faster, for the
-    12 x 12 x 64 -> 29 x 29 layer XLA's (benchmarks/bench_unet_impls.py)."""
+    12 x 12 x 64 -> 29 x 29 layer XLA's (benchmarks/results/unet_impls.json)."""
     k, cin, cout = w.shape[0], w.shape[2], w.shape[3]
     h, wd = x.shape[0], x.shape[1]
     taps = jnp.transpose(w[::-1, ::-1], (2, 0, 1, 3)).reshape(cin, k * k * cout)  # y[s i + d] += x[i] w[k-1-d]
@@ -299,12 +299,12 @@ def make_cnn_policy(image_shape: tuple[int, int, int], convs: Sequence[tuple[int
 
 
 # The U-Net decoders' forward passes (conv_transpose2d's `forward`), the faster at the grasp tasks'
-# 64 x 64 shapes, alone and in the samplers' batches (benchmarks/bench_unet_impls.py): one matmul
-# for the 3 x 3 -> 11 x 11 and 29 x 29 -> 63 x 63 layers, XLA's for the 12 x 12 one.
-# UNET_LAYER_IMPLS_BEFORE_2026_12_22: the former choice (XLA's everywhere), kept for that benchmark.
+# 64 x 64 shapes, alone and in the samplers' batches (benchmarks/results/unet_impls.json): one
+# matmul for the 3 x 3 -> 11 x 11 and 29 x 29 -> 63 x 63 layers, XLA's for the 12 x 12 one.
+# UNET_LAYER_IMPLS_XLA: XLA's everywhere, the reference the tests hold the chosen ones to.
 UNET_LAYER_IMPLS = {"dec0": "matmul", "dec1": "xla", "dec2": "matmul"}
-UNET_LAYER_IMPLS_BEFORE_2026_12_22 = {"dec0": "xla", "dec1": "xla", "dec2": "xla"}
-# The U-Net encoders' weight gradients (conv2d's `weight_grad`; benchmarks/bench_weight_grad.py).
+UNET_LAYER_IMPLS_XLA = {"dec0": "xla", "dec1": "xla", "dec2": "xla"}
+# The U-Net encoders' weight gradients (conv2d's `weight_grad`; benchmarks/results/weight_grad.json).
 UNET_ENCODER_WEIGHT_GRAD = "g_t_patches"
 
 
