@@ -405,11 +405,15 @@ def _main(argv: list[str] | None) -> int:
 
             overrides = [*profile_overrides(args.profile).get(args.task, ()), *overrides]
         config = load_config(args.task, overrides, path=args.config)
+        from envs import make_task
+        from pipeline.tuning import kernel_options
+
+        task = make_task(config.task)
+        kernel_options(config, task)  # a prior the task cannot have stops before any work
         if config.policy.from_run is not None or config.policy.from_bundle is not None:
-            from envs import make_task
             from pipeline.policy_source import chosen_policy
 
-            chosen_policy(config, make_task(config.task))  # a bad source stops before any work
+            chosen_policy(config, task)  # a bad policy source too
     except ConfigError as err:
         print(f"error: {err}", file=sys.stderr)
         return 2

@@ -186,6 +186,7 @@ def run_experiment(config: ExperimentConfig, run_id: str | None = None, console=
     task = make_task(config.task)
     method = get_method(config.method)._replace(quench_dps_only=config.quench_dps_only)
     step_sizes = StepSizes(config, method)
+    options = kernel_options(config, task)  # a prior the task cannot have stops before the run exists
     resumed = checkpoint is not None
     # until the run's first checkpoint a Ctrl-C leaves nothing to resume: a plain KeyboardInterrupt
     state = _open_run(config, task, method, run_id, checkpoint, step_sizes, wall_start)
@@ -204,7 +205,6 @@ def run_experiment(config: ExperimentConfig, run_id: str | None = None, console=
         evaluator = PolicyEvaluator(task, config.chains, test_phis.shape[0],  # compiles in background
                                     config.evaluation.batch_size, failures_only_rounds,
                                     config.evaluation.workers)
-        options = kernel_options(config, task)
         executor = make_executor(config.executor, task, method, round_settings(config, options),
                                  config.seed, ray_config=config.ray, options=options)
         state_round = state.checkpoint.round_index

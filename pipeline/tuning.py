@@ -13,13 +13,13 @@ from typing import Any
 
 import numpy as np
 
+from pipeline.config import ConfigError
 from radium_core import adaptation
 from radium_core.logdensity import make_gaussian_logprior
 from radium_core.methods import Method
 from radium_core.preconditioning import block_scale
 from radium_core.rounds import ChainTuning, fixed_tuning
 
-POPULATION_NAMES = ("repair", "predict")
 RANDOM_WALK_TARGET = 0.23  # optimal acceptance of random-walk Metropolis in many dimensions
 LANGEVIN_TARGET = 0.57  # optimal acceptance of MALA in many dimensions
 SCALE_DRAWS = 256  # prior draws that estimate a block's spread
@@ -39,8 +39,8 @@ def resolve_theta_prior(task, kind: str) -> str:
     if kind == "auto":
         return "gaussian" if task.theta_center is not None else "task"
     if kind == "gaussian" and task.theta_center is None:
-        raise ValueError(f"theta_prior.kind=gaussian needs a task with a trained policy (theta_center); "
-                         f"{task.name} has none: use task or auto")
+        raise ConfigError(f"theta_prior.kind=gaussian needs a task with a trained policy "
+                          f"(theta_center); {task.name} has none: use task or auto")
     return kind
 
 

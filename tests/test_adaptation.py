@@ -17,8 +17,6 @@ from scipy import stats
 from radium_core import adaptation, samplers
 from radium_core.preconditioning import block_scale
 
-jax.config.update("jax_enable_x64", False)
-
 
 def gaussian_logdensity(variances):
     """Population log-density of N(0, diag(variances)): (chains, d) -> (chains,)."""

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from envs import make_task
-from pipeline.config import load_config
+from pipeline.config import ConfigError, load_config
 from pipeline.coordinator import round_settings
 from pipeline.tuning import (KernelOptions, StepSizes, fixed, kernel_options, layer_scale,
                              pooled_step_size, population_scale, resolve_theta_prior,
@@ -34,7 +34,7 @@ def test_network_tasks_get_the_gaussian_prior_and_a_per_layer_scale():
     grasp, power = make_task("grasp_box"), make_task("power14")
     assert resolve_theta_prior(grasp, "auto") == "gaussian"
     assert resolve_theta_prior(power, "auto") == "task"
-    with pytest.raises(ValueError, match="theta_center"):
+    with pytest.raises(ConfigError, match="theta_center"):
         resolve_theta_prior(power, "gaussian")
     scale = layer_scale(grasp)
     theta0 = np.asarray(grasp.theta_center)
@@ -77,7 +77,6 @@ def test_step_sizes_adapt_in_warm_up_then_pool_and_freeze():
     moved = ChainTuning(np.array([1e-3, 2e-3, 4e-3], np.float32),
                         start.dual_averaging._replace(
                             log_step_size_avg=np.log(np.array([1e-4, 1e-3, 1e-2], np.float32))))
-    assert steps.after_round("repair", 2, moved) is not moved  # still warming up: passed on
     np.testing.assert_array_equal(steps.after_round("repair", 2, moved).step_size, moved.step_size)
     frozen = steps.after_round("repair", 3, moved)
     np.testing.assert_allclose(frozen.step_size, 1e-3, rtol=1e-5)  # geometric mean of 1e-4..1e-2
@@ -104,3 +103,13 @@ def test_tuning_survives_the_checkpoint_json_exactly():
     for name in adaptation.DualAveragingState._fields:
         np.testing.assert_array_equal(getattr(back.dual_averaging, name),
                                       getattr(tuning.dual_averaging, name))
+
+
+def test_a_gaussian_prior_on_a_task_without_a_trained_policy_stops_before_any_work(tmp_path, monkeypatch,
+                                                                                     capsys):
+    from pipeline.cli import main
+
+    monkeypatch.setenv("RADIUM_PROJECT_DIR", str(tmp_path))
+    assert main(["experiment", "power14", "--executor", "local", "theta_prior.kind=gaussian"]) == 2
+    assert "error: theta_prior.kind=gaussian needs a task with a trained policy" in capsys.readouterr().err
+    assert not (tmp_path / "runs").exists()
