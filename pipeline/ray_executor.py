@@ -216,6 +216,10 @@ class ChainActor:
     def pid(self) -> int:
         return os.getpid()
 
+    def node_id(self) -> str:
+        """The Ray node this actor runs on (placement diagnostics and tests)."""
+        return ray.get_runtime_context().get_node_id()
+
     def _run(self, round_index: int, tau: float, stochastic: bool, others: np.ndarray,
              tuning=None, adapt: bool = False):
         import jax
@@ -315,6 +319,10 @@ class RayExecutor:
         """Per population, each actor's process id (diagnostics; the fault tests kill them)."""
         return {name: ray.get([a.pid.remote() for a in actors]) for name, actors in self._actors.items()}
 
+    def actor_nodes(self) -> dict[str, list[str]]:
+        """Per population, the Ray node id of each actor (where the chains run)."""
+        return {name: ray.get([a.node_id.remote() for a in actors]) for name, actors in self._actors.items()}
+
     def set_populations(self, thetas: np.ndarray, phis: np.ndarray, state_round: int = 0) -> None:
         positions = {"repair": np.array(thetas, np.float32), "predict": np.array(phis, np.float32)}
         self._positions = positions
@@ -331,6 +339,8 @@ class RayExecutor:
         total = sum(len(b) for b in self._blocks.values())
         options = {"num_cpus": actor_num_cpus(total, cpus), "max_restarts": self._max_restarts,
                    "max_task_retries": 0,  # a lost call is re-run by the driver after re-seeding
+                   # across nodes where a cluster has several: a lost node takes fewer chains with it
+                   "scheduling_strategy": "SPREAD",
                    "runtime_env": {"env_vars": actor_env_vars()}}
         cores = sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else []
         pin = self._pin_cpus is True or (self._pin_cpus == "auto" and self._owns_ray and cores)
