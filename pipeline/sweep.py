@@ -3,14 +3,15 @@
 Each cell is one ordinary experiment (executor=local: its chains vectorised inside one Ray worker
 process, XLA on one core), so a 2-core laptop runs two cells at a time and a cluster as many as
 it has CPUs. A cell records what it would log (tracking.RecordingTracker) and returns it with its
-summary; the driver alone writes MLflow: one parent run for the sweep and a nested run per cell,
-and a table of the test metrics (mean and std over seeds, per method) to the parent run and to
-runs/<task>/sweep-<id>/results.csv (rewritten after every finished cell, so a stopped sweep keeps
-the table of its finished cells). A cell whose worker dies is retried by Ray and resumes from
-its own checkpoint. `--resume <sweep_id>` continues a stopped sweep: finished cells are kept
-(a finished cell the driver had not logged yet left its record in <sweep dir>/unlogged/; one
-stopped before it could, finishes again from its final checkpoint), the others continue from
-their checkpoints or start, into the same parent run and table.
+summary and the Ray node it ran on (cells.csv's node_id); the driver alone writes MLflow: one
+parent run for the sweep and a nested run per cell, and a table of the test metrics (mean and std
+over seeds, per method) to the parent run and to runs/<task>/sweep-<id>/results.csv (rewritten
+after every finished cell, so a stopped sweep keeps the table of its finished cells). A cell
+whose worker dies is retried by Ray and resumes from its own checkpoint. `--resume <sweep_id>`
+continues a stopped sweep: finished cells are kept (a finished cell the driver had not logged yet
+left its record in <sweep dir>/unlogged/; one stopped before it could, finishes again from its
+final checkpoint), the others continue from their checkpoints or start, into the same parent run
+and table.
 """
 
 from __future__ import annotations
@@ -68,7 +69,10 @@ def cell_configs(task: str, methods: Sequence[str], seeds: Sequence[int],
 
 
 def _run_cell(config_dict: dict, run_id: str, record_file: str | None = None) -> dict:
-    """One cell, inside a Ray worker: run (or resume, after a retry) and return plain data."""
+    """One cell, inside a Ray worker: run (or resume, after a retry) and return plain data, with
+    the Ray node it ran on."""
+    import ray
+
     from hardware_export.atomic import write_json
     from pipeline.checkpoint import CHECKPOINT_FILE
     from pipeline.config import config_from_dict
@@ -90,7 +94,8 @@ def _run_cell(config_dict: dict, run_id: str, record_file: str | None = None) ->
         result = run_experiment(config, run_id=run_id, console=quiet, tracker=recorder)
     if record_file:  # for a driver that may be gone by now
         write_json(Path(record_file), recorder.to_dict())
-    return {"summary": result.summary, "record": recorder}
+    return {"summary": result.summary, "record": recorder,
+            "node_id": ray.get_runtime_context().get_node_id()}
 
 
 def _log_cell(config: ExperimentConfig, run_id: str, summary: dict[str, Any], record,
@@ -241,6 +246,7 @@ def run_sweep(task: str, methods: Sequence[str], seeds: Sequence[int],
             else:
                 record_file.unlink(missing_ok=True)
             row = cell_row(config, run_id, summary)
+            row["node_id"] = out["node_id"]  # where it ran (none for a cell kept on resume)
             cells.append(row)
             console.print(f"[{len(cells)}/{len(configs)}] {config.method} seed {config.seed}: test "
                           f"FR {row['test_failure_rate']:.3f}, mean {row['test_mean_cost']:.3f}, "
