@@ -43,7 +43,11 @@ SHARED_FIXTURE_GROUPS = {"test_bundle_manifest": "search-bundle", "test_robotari
 
 # Modules whose tests start a local Ray of their own (a sweep's or a driver's), not only through
 # the ray_cluster fixture, which marks its tests wherever they are.
-RAY_MODULES = {"test_ray_executor", "test_faults", "test_sweep", "test_study"}
+RAY_MODULES = {"test_ray_executor", "test_faults", "test_sweep", "test_study", "test_multinode"}
+# Ray modules that start a multi-node cluster of their own (ray.cluster_utils.Cluster) instead of
+# the shared local Ray: in the Ray group, so never beside another Ray cluster, with the shared
+# local Ray shut down before them (a process joins one Ray at a time).
+OWN_CLUSTER_MODULES = {"test_multinode"}
 # Modules about the camera tasks and the renderer: their compiles are the suite's longest.
 VISION_MODULES = {"test_car_bundle", "test_car_analyze", "test_highway_tasks", "test_intersection_tasks",
                   "test_drone_tasks", "test_grasp_tasks", "test_pretrain_check", "test_render"}
@@ -117,7 +121,9 @@ def pytest_collection_modifyitems(config, items):
     def group(module: str) -> str:
         if module in SEPARATE_RAY_MODULES and module in ray_modules:
             return f"ray-{module}"
-        return "ray" if module in ray_modules else SHARED_FIXTURE_GROUPS.get(module, module)
+        if module in ray_modules or module in OWN_CLUSTER_MODULES:
+            return "ray"
+        return SHARED_FIXTURE_GROUPS.get(module, module)
 
     _check_tier_lists(items)
     for item in items:
@@ -163,6 +169,9 @@ def ray_cluster():
 def pytest_runtest_teardown(item, nextitem):
     global _ray_started_here
     leaving = nextitem is None or _GROUP_OF.get(nextitem.nodeid) != _GROUP_OF.get(item.nodeid)
+    # a module with a cluster of its own comes next: it cannot join it while this one is up
+    leaving = leaving or (nextitem.module.__name__ in OWN_CLUSTER_MODULES
+                          and nextitem.module is not item.module)
     if _ray_started_here and leaving:
         import ray
 
