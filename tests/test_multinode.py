@@ -3,12 +3,15 @@
 The cluster is ray.cluster_utils.Cluster on this machine: a head with no CPUs (the driver's node,
 as in docs/cluster.md) and two worker nodes of one CPU each, told apart by a custom resource
 (node_a, node_b). The driver joins it with ray.init(address=...), which the executor and the
-sweep leave alone. The runs are test_ray_executor's tiny fixed-step power14 configs: with 2
-cluster CPUs the default layout (chains_per_actor=auto) is one chain per actor, two actors per
-population, and SPREAD scheduling puts each population's two actors on different nodes.
+sweep leave alone. The runs are test_ray_executor's tiny fixed-step power14 configs with both
+chains of a population in one actor (one start-up round: every actor compiles, or loads, a kernel
+of its own at once), and SPREAD scheduling puts the two actors on different nodes.
 
 The tests share one cluster and run in file order: the node-loss test removes a node, so it
-comes last.
+comes last. It is a strict expected failure for now: the actors' CPU shares add up to the whole
+cluster, so the lost node's actor could never be placed on the node left; it stops with
+ActorsCannotFit before removing anything rather than wait for a CPU that never comes, and turns
+into a failure (XPASS) once the shares leave that room.
 """
 
 from __future__ import annotations
@@ -25,11 +28,10 @@ from pipeline.coordinator import run_experiment
 
 ray = pytest.importorskip("ray")
 
-from test_ray_executor import FIXED_STEPS, SMALL, assert_same_run  # noqa: E402
+from test_ray_executor import FIXED_STEPS, SMALL, _numbers  # noqa: E402
 
 WORKERS = ("a", "b")  # one CPU each, custom resource node_<name>
-RAY_RUN = SMALL + FIXED_STEPS + ["chains=2", "executor=ray"]  # 2 CPUs: 2 actors per population
-NODE_LOSS_RUN = RAY_RUN + ["ray.chains_per_actor=2"]  # one actor per population
+RAY_RUN = SMALL + FIXED_STEPS + ["chains=2", "executor=ray", "ray.chains_per_actor=2"]
 LOCAL_RUN = SMALL + FIXED_STEPS + ["chains=2"]  # executor=local
 SWEEP = ("rounds=3", "steps_per_round=3", "quench_rounds=1", "chains=4",
          "evaluation.test_set_size=64")  # test_sweep's grid settings: kernels the suite shares
@@ -124,22 +126,31 @@ def ray_run(cluster):
 
 
 def assert_same_as_local(got, want):
-    """test_ray_executor.assert_same_run (its tolerances: MH acceptance and Metropolis
-    probabilities are exp of differences of log-densities in the hundreds, whose float32
-    round-off differs between batch shapes), and the final policies and failures to the bit: the
-    chains take the same decisions, wherever their actors run."""
+    """test_ray_executor.assert_same_run with no tolerance at all: each actor runs its population's
+    two chains in one block, the batch shape of executor=local, so the cluster's run equals the
+    local one to the last bit (final policy and failures, the summary's figures, every
+    non-timing column of rounds.csv). Layouts with other block sizes agree to float32 round-off
+    only (test_ray_executor)."""
     np.testing.assert_array_equal(got.final_theta, want.final_theta)
     np.testing.assert_array_equal(got.final_phis, want.final_phis)
-    assert_same_run(got, want)
+    assert got.summary["final_policy_chain"] == want.summary["final_policy_chain"]
+    for part in ("initial", "repaired", "failure_set", "step_sizes"):
+        g, w = _numbers(got.summary[part]), _numbers(want.summary[part])
+        assert g.keys() == w.keys(), part
+        for key in w:
+            np.testing.assert_array_equal(g[key], w[key], err_msg=f"{part}.{key}")
+    g, w = (pd.read_csv(r.run_dir / "rounds.csv") for r in (got, want))
+    assert list(g.columns) == list(w.columns) and len(g) == len(w) == got.summary["config"]["rounds"]
+    columns = [c for c in w.columns if not c.startswith(("time/", "faults/"))]
+    pd.testing.assert_frame_equal(g[columns], w[columns], check_exact=True)
 
 
-def test_actors_spread_over_both_worker_nodes(ray_run, cluster):
+def test_actors_spread_over_both_worker_nodes(ray_run):
     result, seen = ray_run
-    startup = result.summary["timing"]["executor_startup"]
-    assert startup["actors"] == 4
-    for step, nodes in seen.nodes.items():  # every round: each population on both workers
-        assert {pop: sorted(names) for pop, names in nodes.items()} == {
-            "repair": ["a", "b"], "predict": ["a", "b"]}, (step, nodes)
+    assert result.summary["timing"]["executor_startup"]["actors"] == 2
+    assert sorted(seen.nodes) == [1, 2, 3]
+    for step, nodes in seen.nodes.items():  # every round: one actor on each worker
+        assert sorted(nodes["repair"] + nodes["predict"]) == ["a", "b"], (step, nodes)
 
 
 def test_cluster_run_equals_local(ray_run, local_run):
@@ -200,12 +211,14 @@ def _check_actors_fit(startup: dict, node_cpus: float) -> None:
 @pytest.mark.xfail(raises=ActorsCannotFit, strict=True,
                    reason="RayExecutor's actor CPU shares fill the whole cluster: a lost node's "
                           "actors have no CPU left to restart on (actor_num_cpus)")
-def test_a_lost_node_s_actor_restarts_on_the_remaining_node(cluster, local_run):
-    """One actor per population (both chains in one block: a single start-up round), SPREAD over
-    the two workers. Worker b is removed (all its processes killed) after round 1 is
-    logged, while round 2 runs: Ray restarts b's actor on a, the coordinator re-seeds it from the
-    last completed round and runs that round again; the run ends with the undisturbed result and
-    counts the restart. Last in the module: one worker is left afterwards."""
+def test_a_lost_node_s_actor_restarts_on_the_remaining_node(cluster, ray_run, local_run):
+    """ray_run's config again, its two actors on the two workers. Worker b is removed (all its
+    processes killed) after round 1 is logged, while round 2's prediction is in flight: Ray
+    restarts b's actor on a, the coordinator re-seeds it from the last completed round and runs
+    the round that met the lost actor again; the run ends with the undisturbed result and counts
+    the restart. First, both actors must fit on the one worker left (checked on ray_run's layout,
+    then on this run's own before the removal). Last in the module: one worker is left after it."""
+    _check_actors_fit(ray_run[0].summary["timing"]["executor_startup"], node_cpus=1.0)
 
     def remove_b(step, seen):
         if step == 1:
@@ -214,7 +227,7 @@ def test_a_lost_node_s_actor_restarts_on_the_remaining_node(cluster, local_run):
             _check_actors_fit(seen.executor.startup, node_cpus=1.0)
             cluster.cluster.remove_node(cluster.workers["b"])
 
-    result, seen = _run_with_hook(load_config("power14", NODE_LOSS_RUN), cluster, remove_b)
+    result, seen = _run_with_hook(load_config("power14", RAY_RUN), cluster, remove_b)
     rounds = result.summary["config"]["rounds"]
     assert seen.nodes[rounds] == {"repair": ["a"], "predict": ["a"]}
     restarts = pd.read_csv(result.run_dir / "rounds.csv")["faults/actor_restarts"]
