@@ -1,13 +1,15 @@
 """executor=local vs executor=ray (chains_per_actor=auto and 1), side by side, on one machine.
 
-Each run is a fresh `python -m pipeline experiment TASK` process with the paper's hyperparameters
-and MLflow tracking on (its own SQLite store), so Ray's start-up, compilation and logging are
+Each run is a fresh `python -m pipeline experiment TASK` process at the task's conf (plus the
+overrides given) and MLflow tracking on (its own SQLite store), so Ray's start-up, compilation and logging are
 all counted. Per run: wall time, setup and round-loop time, time until all actors are ready,
 and the peak of the summed RSS of the whole process tree (driver, Ray's daemons, actors),
 sampled every 0.2 s. "cold": an empty JAX compilation cache; "warm": the cache that layout's
 cold run filled. Layouts alternate within each repeat, so slow phases of a noisy machine hit all alike;
-ratios are of medians over the warm repeats.
-Usage: .venv/bin/python benchmarks/bench_executors.py [--quick] [--task power57] [--repeats 3] [key=value ...]
+ratios are of medians over the warm repeats (and of the cold runs). Round-loop times are also
+given per round.
+Usage: .venv/bin/python benchmarks/bench_executors.py [--quick] [--task power57] [--repeats 3]
+       [--layouts local,ray_auto,ray_1] [--shared-cache] [key=value ...]
 Results: bench-results/ (untracked), or benchmarks/results/ with RADIUM_BENCH_UPDATE=1 (results_dir.py).
 """
 
@@ -80,6 +82,7 @@ def run_once(task: str, project: Path, cache: Path, overrides: list[str]) -> dic
             "round_loop_s": timing["round_loop_seconds"],
             "actors_ready_s": timing["executor_startup"].get("ready_seconds"),
             "actors": timing["executor_startup"].get("actors"),
+            "rounds": summary["config"]["rounds"],
             "peak_tree_rss_mb": peak[0] / 1024**2,
             "test_failure_rate": summary["repaired"]["failure_rate"],
             "test_mean_cost": summary["repaired"]["mean_cost"]}
@@ -88,10 +91,13 @@ def run_once(task: str, project: Path, cache: Path, overrides: list[str]) -> dic
 def main() -> None:
     parser = argparse.ArgumentParser()
     parser.add_argument("--task", default="power57")
-    parser.add_argument("--repeats", type=int, default=3, help="warm runs per layout")
+    parser.add_argument("--repeats", type=int, default=3, help="warm runs per layout (0: the cold runs only)")
     parser.add_argument("--layouts", default=",".join(LAYOUTS))
     parser.add_argument("--quick", action="store_true",
                         help="make bench's check: power14, layouts local and ray_auto, 1 warm run each")
+    parser.add_argument("--shared-cache", action="store_true",
+                        help="one compilation cache for all layouts (the ray layouts then compile "
+                             "their actors' kernels once: a heavy task's cold runs)")
     parser.add_argument("overrides", nargs="*", help="config overrides for every run")
     args = parser.parse_args()
     if args.quick:
@@ -103,11 +109,14 @@ def main() -> None:
         for repeat in range(args.repeats + 1):
             for layout in layouts:
                 kind = "cold" if repeat == 0 else "warm"
-                cache = project / f"cache-{layout}"  # warm: the cache this layout's cold run filled
+                # warm: the cache this layout's cold run filled
+                cache = project / ("cache" if args.shared_cache else f"cache-{layout}")
                 row = {"layout": layout, "cache": kind,
                        **run_once(args.task, project, cache, LAYOUTS[layout] + args.overrides)}
                 rows.append(row)
                 print(json.dumps(row), flush=True)
+
+    rounds = rows[0]["rounds"]
 
     def median(layout, cache, key):
         values = [r[key] for r in rows if r["layout"] == layout and r["cache"] == cache
@@ -122,10 +131,15 @@ def main() -> None:
                                      "peak_tree_rss_mb")}
     base = table[layouts[0]]
     for layout in layouts:
-        for key in ("wall_s_warm", "round_loop_s_warm", "wall_s_cold"):
-            table[layout][f"{key}_ratio_to_{layouts[0]}"] = table[layout][key] / base[key]
+        for key in ("wall_s_warm", "round_loop_s_warm", "wall_s_cold", "round_loop_s_cold"):
+            if table[layout][key] is not None and base[key]:  # --repeats 0: cold runs only
+                table[layout][f"{key}_ratio_to_{layouts[0]}"] = table[layout][key] / base[key]
+        for cache in ("cold", "warm"):
+            loop = table[layout][f"round_loop_s_{cache}"]
+            table[layout][f"round_loop_s_per_round_{cache}"] = None if loop is None else loop / rounds
     out = results_path(f"executors_{args.task}{'_quick' if args.quick else ''}.json")
-    out.write_text(json.dumps({"task": args.task, "overrides": args.overrides, "cpu": host_cpu(),
+    out.write_text(json.dumps({"task": args.task, "overrides": args.overrides,
+                               "shared_cache": args.shared_cache, "cpu": host_cpu(),
                                "cpus": len(os.sched_getaffinity(0)), "medians": table,
                                "runs": rows}, indent=2))
     print(json.dumps(table, indent=2))

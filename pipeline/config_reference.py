@@ -64,8 +64,9 @@ FALLBACK_DOCS = {
                                "correction.",
     "ExperimentConfig.seed": "Random seed, an integer in [0, 2**32 - 1]: the same seed gives the "
                              "same result on either executor.",
-    "ExperimentConfig.executor": "local: every chain of a population vectorised in this process; "
-                                 "ray: chains held by Ray actors (`docs/cluster.md`).",
+    "ExperimentConfig.executor": "local: both populations in this process, one kernel call per "
+                                 "chain on a thread per core; ray: chains held by Ray actors "
+                                 "(`docs/cluster.md`). The same result bit for bit.",
     "ExperimentConfig.rounds": "Rounds of the outer loop; each round runs the repair chains, "
                                "then the prediction chains, for steps_per_round steps.",
     "ExperimentConfig.steps_per_round": "Sampler steps per population in one round.",

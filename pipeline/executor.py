@@ -12,6 +12,7 @@ import dataclasses
 import functools
 import time
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Protocol
 
 import numpy as np
@@ -20,6 +21,7 @@ from radium_core import keys as chain_keys
 from radium_core.methods import Method
 from radium_core.rounds import (ChainTuning, RoundSettings, SamplerNumbers,
                                 make_parametric_population_update, sampler_numbers)
+from pipeline.per_chain import run_per_chain
 from pipeline.tuning import (KernelOptions, as_numpy, cached_population_scale, fixed,
                              population_scale, task_for_kernels)
 
@@ -66,6 +68,25 @@ class ChainExecutor(Protocol):
 
     def close(self) -> None:
         ...
+
+
+def local_cpus() -> int:
+    """The cores this process may run on."""
+    import os
+
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # not Linux
+        return os.cpu_count() or 1
+
+
+def chain_threads() -> int:
+    """Threads the local executor runs chains on: $RADIUM_CHAIN_THREADS (a sweep's cells, one
+    CPU each, set 1), else one per core."""
+    import os
+
+    value = os.environ.get("RADIUM_CHAIN_THREADS", "")
+    return int(value) if value.isdigit() and int(value) > 0 else local_cpus()
 
 
 @functools.lru_cache(maxsize=1)
@@ -166,11 +187,13 @@ def jitted_population_update(problem, method: Method, settings: RoundSettings, p
 
 
 class LocalExecutor:
-    """All chains of each population vectorised in this process, one jitted K-step update each."""
+    """Both populations' chains in this process: one jitted K-step update per population, called
+    once per chain (pipeline.per_chain), side by side on a thread per core."""
 
     def __init__(self, problem, method: Method, settings: dict[str, RoundSettings], seed: int,
                  options: dict[str, KernelOptions] | None = None):
         self._seed = seed
+        self._chain_pool = None  # the threads that run the chains' calls, started on first use
         options = options or {}
         self._jitted = {name: jitted_population_update(problem, method, settings[name], pop_id,
                                                        options.get(name, KernelOptions()))
@@ -195,7 +218,7 @@ class LocalExecutor:
         others = {"repair": phis, "predict": thetas}
         jobs = {}
         for name, update in self._jitted.items():
-            positions = self._positions[name]
+            positions = self._positions[name][:1]  # the shape of one kernel call: one chain
             keys = chain_keys.chain_round_keys(self._seed, POPULATIONS[name],
                                                np.arange(positions.shape[0]), 1)
             jobs[name] = (update.jitted, update.arguments(keys, positions, others[name],
@@ -211,16 +234,25 @@ class LocalExecutor:
 
         import jax
 
-        update = self._updates[population]
+        compiled, update = self._updates[population], self._jitted[population]
         positions = self._positions[population]
         keys = round_keys(self._seed, POPULATIONS[population], np.arange(positions.shape[0]),
                           round_index)
-        args = self._jitted[population].arguments(keys, positions, np.asarray(others, np.float32),
-                                                  np.float32(tau), np.bool_(stochastic), tuning, adapt)
+        if tuning is None:
+            tuning = update.default_tuning(positions.shape[0])
+
+        def call(*block_args):
+            return jax.device_get(compiled(*update.arguments(*block_args)))
+
+        if self._chain_pool is None:
+            self._chain_pool = ThreadPoolExecutor(max_workers=chain_threads(),
+                                                  thread_name_prefix="radium-chains")
 
         def run():
             start = time.perf_counter()
-            out = jax.device_get(update(*args))
+            out = run_per_chain(call, keys, positions, np.asarray(others, np.float32),
+                                np.float32(tau), np.bool_(stochastic), tuning, np.bool_(adapt),
+                                self._chain_pool.map)
             return out, time.perf_counter() - start
 
         if self._kernel_thread is None:
@@ -248,6 +280,30 @@ class LocalExecutor:
         if self._kernel_thread is not None:
             self._kernel_thread.shutdown(wait=False, cancel_futures=True)
             self._kernel_thread = None
+        if self._chain_pool is not None:
+            self._chain_pool.shutdown(wait=False, cancel_futures=True)
+            self._chain_pool = None
+
+
+EXECUTOR_BENCHMARK = Path(__file__).resolve().parent.parent / "benchmarks/results/executors_power57.json"
+
+
+def single_machine_advice(executor: str, startup: dict[str, float],
+                          benchmark: Path = EXECUTOR_BENCHMARK) -> str | None:
+    """One line for a run that started its own local Ray, if `make bench`'s committed executor
+    comparison found executor=local faster on one machine (None otherwise)."""
+    import json
+
+    if executor != "ray" or not startup.get("local_ray") or not benchmark.is_file():
+        return None
+    medians = json.loads(benchmark.read_text())["medians"]
+    ratio = medians["local"]["wall_s_warm"] / medians["ray_auto"]["wall_s_warm"]
+    if ratio >= 1.0:
+        return None
+    return (f"executor: this run started a Ray of its own on this machine; on one machine "
+            f"executor=local took {ratio:.2f}x ray's wall time for power57 in make bench "
+            f"({benchmark.relative_to(benchmark.parents[2])}), with the same results: "
+            f"EXECUTOR=local is the faster choice here, ray pays on a cluster (docs/cluster.md)")
 
 
 def prepare_executor(name: str, ray_config=None) -> None:

@@ -14,6 +14,7 @@ import numpy as np
 from hardware_export.atomic import atomic_path, write_json
 from hardware_export.parquet import write_failure_set, write_policy
 from hardware_export.provenance import git_revision, versions
+from pipeline.executor import single_machine_advice
 from pipeline.run_state import RunOutcome, RunState
 from pipeline.tracking import Tracker, experiment_name
 from radium_core.evaluation import repair_verdict
@@ -74,6 +75,7 @@ def write_run_outputs(state: RunState, outcome: RunOutcome, tracker: Tracker) ->
                         "mean_pairwise_distance": _mean_pairwise_distance(phis),
                         "meaning": FAILURE_SET_MEANING},
         "step_sizes": outcome.step_sizes,
+        "executor_advice": single_machine_advice(config.executor, outcome.timing["executor_startup"]),
         "config": config.to_dict(), "method_flags": method._asdict(),
         "mlflow": {"tracking_uri": tracker.uri, "experiment": experiment_name(config),
                    "experiment_id": tracker.experiment_id, "run_id": tracker.run_id},

@@ -137,6 +137,8 @@ def print_summary(console: Console, summary: Mapping[str, Any]) -> None:
         console.print("step sizes: " + "; ".join(
             f"{name} {s['step_size']:.3g} ({'adapted to acceptance ' + format(s['target_acceptance'], 'g') if s['mode'] == 'auto' else 'fixed'}"
             f", preconditioner {s['preconditioner']})" for name, s in steps.items()), soft_wrap=whole)
+    if summary.get("executor_advice"):
+        console.print(summary["executor_advice"], soft_wrap=whole)
     console.print(f"wall time {summary['wall_time_seconds']:.1f} s · outputs {summary['run_dir']}",
                   soft_wrap=whole)
     if summary.get("mlflow", {}).get("run_id"):

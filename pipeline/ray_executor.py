@@ -1,35 +1,35 @@
-"""The Ray executor: each population's chains split into contiguous blocks, one block per ChainActor.
+"""The Ray executor: the chains split into contiguous blocks, one block per ChainActor.
 
 Same interface as pipeline.executor.LocalExecutor. The coordinator (driver) keeps the schedule
-and the outputs; actors keep their chains' positions between rounds. Per `advance` the driver
-puts `others` into the object store once, calls `advance` on every actor of that population and
-gathers the blocks in chain order. Each actor builds its own jitted K-step update from plain data
-(task name, Method, RoundSettings, population id, seed) with
-`jitted_population_update(envs.make_task(name), ...)`, never from a pickled JAX function, and
-derives its chains' keys from their global chain indices (radium_core.keys.chain_round_keys),
-so any layout gives the same chains as LocalExecutor, up to float round-off.
+and the outputs; actors keep their chains' positions between rounds. An actor holds the same
+block of chains of both populations, which take turns (repair, then predict against the new
+policies): one process per block, not two. Per `advance` the driver puts `others` into the
+object store once, calls `advance` on every actor for that population and gathers the blocks in
+chain order. Each actor builds its own jitted K-step updates from plain data (task name,
+Method, RoundSettings, seed) with `jitted_population_update(envs.make_task(name), ...)`, never
+from a pickled JAX function, derives its chains' keys from their global chain indices
+(radium_core.keys.chain_round_keys), and calls the same one-chain kernel as every other
+executor (pipeline.per_chain), so any layout gives LocalExecutor's chains bit for bit.
 
 Layout (`ray.chains_per_actor`):
-* an integer c >= 1: blocks of c chains (the last block may be smaller), ceil(n / c) actors per
-  population; c = 1 is one actor per chain.
-* "auto": each population's n chains split as evenly as possible over min(n, cluster CPUs)
-  actors. The populations take turns (repair, then predict against the new policies), so while
-  one population runs it has every CPU: on a 2-core laptop, 2 actors of 5 chains per population,
-  each on its own core (one XLA process keeps one core busy for these kernels), 4 processes.
-  On a cluster with a CPU per chain this is one chain per actor.
+* an integer c >= 1: blocks of c chains (the last block may be smaller), ceil(n / c) actors;
+  c = 1 is one actor per chain.
+* "auto": the n chains split as evenly as possible over min(n, cluster CPUs) actors, so each
+  population has every CPU while it runs: on a 2-core laptop, 2 actors of 5 chains, each on its
+  own core. On a cluster with a CPU per chain this is one chain per actor.
 
-Each actor asks for 1 CPU, or cluster CPUs / actors when a layout has more actors than CPUs (the
-idle population's actors do not compute), and runs with XLA's CPU thread pool reduced
-(ACTOR_XLA_FLAGS) and the driver's JAX persistent compilation cache. One actor per distinct
-kernel (population, block size) compiles first; the others then load that kernel from the cache.
+Each actor asks for 1 CPU, or cluster CPUs / actors when a layout has more actors than CPUs,
+and runs with XLA's CPU thread pool reduced (ACTOR_XLA_FLAGS) and the driver's JAX persistent
+compilation cache. Actor 0 compiles the repair kernel while actor 1 compiles the prediction
+kernel; the others then load both from the cache.
 
-Faults: an actor that dies (killed, out of memory) is restarted by Ray (`ray.max_restarts`) and
-re-seeded by the driver with its chains' positions after the last completed round; the round is
-then run again with the same keys, so the result equals an undisturbed run's. Each actor knows
-the round its positions belong to; a restarted actor holds none (its constructor takes only
-small arguments, the chains come with `ready` or the re-seed), so it is detected, never
-trusted. An exception inside an actor (the task's simulation raising) ends the run with
-ChainActorError naming the task, population, chains and round.
+Faults: an actor that dies (killed, out of memory, its node lost) is restarted by Ray
+(`ray.max_restarts`) and re-seeded by the driver with its chains' positions after the last
+completed round; the round is then run again with the same keys, so the result equals an
+undisturbed run's. Each actor knows the round its positions belong to; a restarted actor holds
+none (its constructor takes only small arguments, the chains come with `ready` or the re-seed),
+so it is detected, never trusted. An exception inside an actor (the task's simulation raising)
+ends the run with ChainActorError naming the task, population, chains and round.
 """
 
 from __future__ import annotations
@@ -46,7 +46,8 @@ from typing import Sequence
 import numpy as np
 import ray
 
-from pipeline.executor import POPULATIONS, PopulationResult
+from pipeline.executor import POPULATIONS, PopulationResult, local_cpus
+from pipeline.per_chain import run_per_chain
 from pipeline.runtime import project_dir
 from pipeline.tuning import KernelOptions, as_numpy, concatenate_chains, slice_chains
 from radium_core.methods import Method
@@ -61,14 +62,8 @@ LOCAL_RAY_SYSTEM_CONFIG = {"enable_worker_prestart": False, "prestart_worker_fir
 
 log = logging.getLogger(__name__)
 _started_ray = False  # whether this process's ray.init came from ensure_ray
+_started_local_ray = False  # ... and started a private local Ray (no cluster address)
 _init_seconds = 0.0  # how long that ray.init took
-
-
-def _local_cpus() -> int:
-    try:
-        return len(os.sched_getaffinity(0))
-    except AttributeError:  # not Linux
-        return os.cpu_count() or 1
 
 
 def ensure_ray(address: str | None = None) -> bool:
@@ -79,7 +74,7 @@ def ensure_ray(address: str | None = None) -> bool:
     Returns True if this call initialised Ray; an already-initialised Ray (e.g. a test session's
     cluster) is left alone and never shut down by the executor.
     """
-    global _started_ray, _init_seconds
+    global _started_ray, _started_local_ray, _init_seconds
     if ray.is_initialized():
         return False
     start = time.perf_counter()
@@ -88,13 +83,13 @@ def ensure_ray(address: str | None = None) -> bool:
     if address:
         ray.init(address=address, ignore_reinit_error=True)
     else:
-        start_local_ray(_local_cpus())
+        start_local_ray(local_cpus())
     if sigterm_handler is not None:
         # ray.init installs its C++ core's failure-signal handler for SIGTERM underneath Python's
         # (it prints a stack and aborts: exit -6, no checkpoint message, MLflow run left RUNNING);
         # the CLI's SIGTERM-as-Ctrl-C handler goes back in place
         signal.signal(signal.SIGTERM, sigterm_handler)
-    _started_ray, _init_seconds = True, time.perf_counter() - start
+    _started_ray, _started_local_ray, _init_seconds = True, not address, time.perf_counter() - start
     return True
 
 
@@ -156,10 +151,18 @@ def pin_to_cpu(cpu: int | None) -> None:
             pass
 
 
-def actor_num_cpus(total_actors: int, cluster_cpus: float) -> float:
-    """1 CPU per actor, or an equal share when there are more actors than CPUs (Ray: 1e-4 steps)."""
-    share = math.floor(cluster_cpus / max(total_actors, 1) * 1e4) / 1e4
-    return max(min(1.0, share), 1e-4)
+def actor_num_cpus(total_actors: int, cluster_cpus: float, largest_node_cpus: float = 0.0) -> float:
+    """1 CPU per actor while the actors fit in the CPUs a cluster keeps after losing its largest
+    node, else an equal whole-number split of those CPUs (Ray: 1e-4 steps).
+
+    So the actors of a lost node can always restart on the nodes left; on one node
+    (`largest_node_cpus` 0) the spare CPUs are all of them.
+    """
+    spare = (cluster_cpus - largest_node_cpus if 0 < largest_node_cpus < cluster_cpus
+             else cluster_cpus)
+    if total_actors <= spare:
+        return 1.0
+    return max(math.floor(1e4 / math.ceil(total_actors / max(spare, 1e-4))) / 1e4, 1e-4)
 
 
 def actor_env_vars() -> dict[str, str]:
@@ -171,7 +174,7 @@ def actor_env_vars() -> dict[str, str]:
     return env
 
 
-def _driver_cache_dir() -> str:
+def driver_cache_dir() -> str:
     """The driver's JAX persistent cache folder (tests set one), else <project dir>/.jax_cache."""
     import jax
 
@@ -181,11 +184,15 @@ def _driver_cache_dir() -> str:
 
 @ray.remote(num_cpus=1)
 class ChainActor:
-    """A contiguous block of one population's chains and the jitted K-step update that moves them."""
+    """The chains [a, b) of both populations and the jitted K-step updates that move them.
 
-    def __init__(self, task_name: str, method: Method, settings: RoundSettings, population: int,
+    One actor per block serves both populations: they take turns, so one process per core is
+    enough, and each process imports JAX, builds the task and loads its kernels once.
+    """
+
+    def __init__(self, task_name: str, method: Method, settings: dict[str, RoundSettings],
                  seed: int, chain_indices: Sequence[int], cache_dir: str, cpu: int | None = None,
-                 options: KernelOptions = KernelOptions()):
+                 options: dict[str, KernelOptions] | None = None):
         # Only small arguments: Ray re-runs the constructor with them on a restart, and arguments
         # that went through the object store may be gone by then (ray-project/ray#53727). The
         # chains arrive with `ready`; a restarted actor holds none until the driver re-seeds it.
@@ -197,21 +204,24 @@ class ChainActor:
         from envs import make_task
         from pipeline.executor import jitted_population_update
 
-        self._task_name = task_name
-        self._update = jitted_population_update(make_task(task_name), method, settings, population,
-                                                options)
-        self._population = population
+        task = make_task(task_name)
+        options = options or {}
+        self._updates = {name: jitted_population_update(task, method, settings[name], pop_id,
+                                                        options.get(name, KernelOptions()))
+                         for name, pop_id in POPULATIONS.items()}
         self._seed = seed
         self._indices = np.asarray(chain_indices, np.int64)
-        self._positions, self._state_round = None, NO_STATE
+        self._positions = {name: None for name in POPULATIONS}
+        self._compiled = {}  # population -> its one-chain kernel, compiled by `ready`
+        self._state_round = {name: NO_STATE for name in POPULATIONS}
         self._build_seconds = time.perf_counter() - start
 
-    def set_positions(self, positions: np.ndarray, state_round: int) -> None:
-        """Place the chains at `positions`, the state after round `state_round` (0: initial)."""
+    def set_positions(self, population: str, positions: np.ndarray, state_round: int) -> None:
+        """Place `population`'s chains at `positions`, the state after round `state_round` (0: initial)."""
         positions = np.array(positions, np.float32)  # a private, writable copy
         if positions.shape[0] != self._indices.shape[0]:
             raise ValueError(f"actor holds {self._indices.shape[0]} chains, got {positions.shape[0]} positions")
-        self._positions, self._state_round = positions, int(state_round)
+        self._positions[population], self._state_round[population] = positions, int(state_round)
 
     def pid(self) -> int:
         return os.getpid()
@@ -220,39 +230,63 @@ class ChainActor:
         """The Ray node this actor runs on (placement diagnostics and tests)."""
         return ray.get_runtime_context().get_node_id()
 
-    def _run(self, round_index: int, tau: float, stochastic: bool, others: np.ndarray,
-             tuning=None, adapt: bool = False):
+    def _run(self, population: str, round_index: int, tau: float, stochastic: bool,
+             others: np.ndarray, tuning=None, adapt: bool = False):
         import jax
 
         from pipeline.executor import round_keys
 
         start = time.perf_counter()
-        keys = round_keys(self._seed, self._population, self._indices, round_index)
-        out = self._update(keys, self._positions, np.asarray(others, np.float32), np.float32(tau),
-                           np.bool_(stochastic), tuning, adapt)
-        new_positions, logdensity, info, tuning = jax.device_get(out)
+        update = self._updates[population]
+        keys = round_keys(self._seed, POPULATIONS[population], self._indices, round_index)
+        if tuning is None:
+            tuning = update.default_tuning(self._indices.shape[0])
+        kernel = self._compiled.get(population)
+
+        def call(*chain_args):
+            args = update.arguments(*chain_args)
+            return jax.device_get(update.jitted(*args) if kernel is None else kernel(*args))
+
+        # the same calls as every other executor's (pipeline.per_chain), one after another on this core
+        new_positions, logdensity, info, tuning = run_per_chain(
+            call, keys, self._positions[population], np.asarray(others, np.float32), np.float32(tau),
+            np.bool_(stochastic), tuning, np.bool_(adapt))
         return new_positions, logdensity, info, tuning, time.perf_counter() - start
 
-    def ready(self, positions: np.ndarray, state_round: int, others: np.ndarray) -> dict[str, float]:
-        """Take the chains, then compile (or load from the persistent cache) by running one
-        discarded round on the real shapes."""
-        self.set_positions(positions, state_round)
-        *_, seconds = self._run(0, 1.0, True, others)
-        pin_to_cpu(self._cpu)
-        return {"build_seconds": self._build_seconds, "first_call_seconds": seconds}
+    def ready(self, population: str, positions: np.ndarray, state_round: int,
+              others: np.ndarray) -> dict[str, float]:
+        """Take `population`'s chains, then compile its one-chain kernel ahead of time (or load
+        it from the persistent cache), without running a round."""
+        from pipeline.compile import compiled
+        from pipeline.executor import round_keys
 
-    def advance(self, round_index: int, state_round: int, tau: float, stochastic: bool,
-                others: np.ndarray, tuning=None, adapt: bool = False):
-        """Run round `round_index` from the state after `state_round` (ChainStateLost otherwise),
-        each chain with its step size in `tuning` (this block's chains; None: the settings')."""
-        if self._state_round != state_round:
-            held = "no state" if self._state_round == NO_STATE else f"the state of round {self._state_round}"
-            raise ChainStateLost(f"chains {self._indices[0]}..{self._indices[-1]} hold {held}, "
-                                 f"not that of round {state_round} (actor restarted?)")
-        new_positions, logdensity, info, tuning, seconds = self._run(round_index, tau, stochastic,
-                                                                     others, tuning, adapt)
-        self._positions, self._state_round = np.asarray(new_positions), int(round_index)
-        return (self._positions, np.asarray(logdensity), np.asarray(info.acceptance_rate),
+        self.set_positions(population, positions, state_round)
+        start = time.perf_counter()
+        update = self._updates[population]
+        keys = np.asarray(round_keys(self._seed, POPULATIONS[population], self._indices[:1], 1))
+        self._compiled[population] = compiled(update.jitted, *update.arguments(
+            keys, self._positions[population][:1], np.asarray(others, np.float32), np.float32(1.0),
+            np.bool_(True), update.default_tuning(1), np.bool_(False)))
+        seconds = time.perf_counter() - start
+        if all(p is not None for p in self._positions.values()):
+            pin_to_cpu(self._cpu)
+        return {"build_seconds": self._build_seconds, "compile_seconds": seconds}
+
+    def advance(self, population: str, round_index: int, state_round: int, tau: float,
+                stochastic: bool, others: np.ndarray, tuning=None, adapt: bool = False):
+        """Run round `round_index` of `population` from the state after `state_round`
+        (ChainStateLost otherwise), each chain with its step size in `tuning` (this block's
+        chains; None: the settings')."""
+        held_round = self._state_round[population]
+        if held_round != state_round:
+            held = "no state" if held_round == NO_STATE else f"the state of round {held_round}"
+            raise ChainStateLost(f"{population} chains {self._indices[0]}..{self._indices[-1]} hold "
+                                 f"{held}, not that of round {state_round} (actor restarted?)")
+        new_positions, logdensity, info, tuning, seconds = self._run(population, round_index, tau,
+                                                                     stochastic, others, tuning, adapt)
+        self._positions[population] = np.asarray(new_positions)
+        self._state_round[population] = int(round_index)
+        return (self._positions[population], np.asarray(logdensity), np.asarray(info.acceptance_rate),
                 np.asarray(info.nan_count), np.asarray(info.grad_norm),
                 np.asarray(info.metropolis_probability), as_numpy(tuning), seconds)
 
@@ -298,7 +332,7 @@ class RayExecutor:
         self._task_name, self._method, self._settings, self._seed = name, method, settings, seed
         self._options = {pop: (options or {}).get(pop, KernelOptions()) for pop in POPULATIONS}
         self._chains_per_actor = chains_per_actor
-        self._cache_dir = str(cache_dir) if cache_dir is not None else _driver_cache_dir()
+        self._cache_dir = str(cache_dir) if cache_dir is not None else driver_cache_dir()
         self._max_restarts, self._reseed_timeout = int(max_restarts), float(reseed_timeout)
         self._pin_cpus = pin_cpus
         self._actors: dict[str, list] = {}
@@ -307,8 +341,10 @@ class RayExecutor:
         self._positions: dict[str, np.ndarray] = {}  # the driver's copy, after _state_round
         self._state_round: dict[str, int] = {}
         self.restarts = 0
-        # ray_init_seconds: 0 when Ray was already up (a test session's cluster)
-        self.startup: dict[str, float] = {"ray_init_seconds": _init_seconds if self._owns_ray else 0.0}
+        # ray_init_seconds: 0 when Ray was already up (a test session's cluster); local_ray: 1 when
+        # this run started a Ray of its own on this machine
+        self.startup: dict[str, float] = {"ray_init_seconds": _init_seconds if self._owns_ray else 0.0,
+                                          "local_ray": float(self._owns_ray and _started_local_ray)}
 
     @property
     def layout(self) -> dict[str, list[tuple[int, int]]]:
@@ -316,7 +352,7 @@ class RayExecutor:
         return dict(self._blocks)
 
     def actor_pids(self) -> dict[str, list[int]]:
-        """Per population, each actor's process id (diagnostics; the fault tests kill them)."""
+        """Per population, each of its actors' process id (both populations share the actors)."""
         return {name: ray.get([a.pid.remote() for a in actors]) for name, actors in self._actors.items()}
 
     def actor_nodes(self) -> dict[str, list[str]]:
@@ -334,44 +370,45 @@ class RayExecutor:
         self._kill_actors()
         start = time.perf_counter()
         cpus = float(ray.cluster_resources().get("CPU", 1.0))
+        node_cpus = [n["Resources"].get("CPU", 0.0) for n in ray.nodes() if n["Alive"]]
+        # several nodes with CPUs: leave room for the largest one's actors on the others
+        largest = max(node_cpus) if sum(c > 0 for c in node_cpus) > 1 else 0.0
         self._blocks = {name: chain_blocks(p.shape[0], self._chains_per_actor, cpus)
                         for name, p in positions.items()}
-        total = sum(len(b) for b in self._blocks.values())
-        options = {"num_cpus": actor_num_cpus(total, cpus), "max_restarts": self._max_restarts,
+        if len({p.shape[0] for p in positions.values()}) != 1:
+            raise ValueError(f"both populations need the same number of chains, got "
+                             f"{positions['repair'].shape[0]} and {positions['predict'].shape[0]}")
+        blocks = self._blocks["repair"]
+        total = len(blocks)  # one actor per block serves both populations
+        options = {"num_cpus": actor_num_cpus(total, cpus, largest), "max_restarts": self._max_restarts,
                    "max_task_retries": 0,  # a lost call is re-run by the driver after re-seeding
                    # across nodes where a cluster has several: a lost node takes fewer chains with it
                    "scheduling_strategy": "SPREAD",
                    "runtime_env": {"env_vars": actor_env_vars()}}
         cores = sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else []
         pin = self._pin_cpus is True or (self._pin_cpus == "auto" and self._owns_ray and cores)
-        for name, pop_id in POPULATIONS.items():
-            # actor k of each population on core k: the populations take turns, so never two at once
-            self._actors[name] = [
-                ChainActor.options(**options).remote(
-                    self._task_name, self._method, self._settings[name], pop_id, self._seed,
-                    list(range(a, b)), self._cache_dir, cores[k % len(cores)] if pin and cores else None,
-                    self._options[name])
-                for k, (a, b) in enumerate(self._blocks[name])]
+        actors = [ChainActor.options(**options).remote(
+                      self._task_name, self._method, self._settings, self._seed, list(range(a, b)),
+                      self._cache_dir, cores[k % len(cores)] if pin and cores else None, self._options)
+                  for k, (a, b) in enumerate(blocks)]  # actor k on core k when pinned
+        self._actors = {name: actors for name in POPULATIONS}
         self.startup["pinned"] = float(bool(pin))
         self._shapes = shapes
         other = {"repair": ray.put(positions["predict"]), "predict": ray.put(positions["repair"])}
-        # one actor per distinct kernel compiles first, the rest then hit the persistent cache
-        leaders, followers, seen = [], [], set()
-        for name in POPULATIONS:
-            for actor, (a, b) in zip(self._actors[name], self._blocks[name]):
-                kernel = (name, b - a)
-                (followers if kernel in seen else leaders).append((name, actor, positions[name][a:b]))
-                seen.add(kernel)
+        # every actor calls the same one-chain kernel of a population: actor 0 compiles the repair
+        # kernel while actor 1 compiles the prediction one, then all load the rest from the cache
+        pairs = [(name, k) for k in range(total) for name in POPULATIONS]
+        leaders = [("repair", 0), ("predict", 1 % total)]
         reports = []
-        for group in (leaders, followers):
-            refs = [actor.ready.remote(chains, int(state_round), other[name])
-                    for name, actor, chains in group]
+        for group in (leaders, [pair for pair in pairs if pair not in leaders]):
+            refs = [actors[k].ready.remote(name, positions[name][slice(*blocks[k])], int(state_round),
+                                           other[name]) for name, k in group]
             reports += self._get(refs, "start-up", 0)
         self.startup.update({
             "actors": float(total), "actor_num_cpus": options["num_cpus"],
             "ready_seconds": time.perf_counter() - start,
             "max_build_seconds": max(r["build_seconds"] for r in reports),
-            "max_first_call_seconds": max(r["first_call_seconds"] for r in reports)})
+            "max_compile_seconds": max(r["compile_seconds"] for r in reports)})
 
     def _get(self, refs, population: str, round_index: int):
         """ray.get, turning an exception raised inside an actor into ChainActorError (no retry)."""
@@ -393,7 +430,7 @@ class RayExecutor:
         """Put every actor back at the driver's copy of its chains (waits for restarting actors)."""
         deadline = time.monotonic() + self._reseed_timeout
         while True:
-            refs = [actor.set_positions.remote(self._positions[name][a:b], self._state_round[name])
+            refs = [actor.set_positions.remote(name, self._positions[name][a:b], self._state_round[name])
                     for name in POPULATIONS
                     for actor, (a, b) in zip(self._actors[name], self._blocks[name])]
             try:
@@ -403,6 +440,10 @@ class RayExecutor:
                 if time.monotonic() > deadline:
                     raise
                 time.sleep(0.2)
+            except ray.exceptions.GetTimeoutError as err:
+                raise ChainActorError(f"task {self._task_name}: a restarted chain actor could not be "
+                                      f"placed within {self._reseed_timeout:g} s (no CPU share free "
+                                      f"on the nodes left?)") from err
             except ray.exceptions.RayActorError as err:
                 raise ChainActorError(f"task {self._task_name}: a chain actor is gone for good "
                                       f"(ray.max_restarts={self._max_restarts} used up?): {err}") from err
@@ -421,7 +462,8 @@ class RayExecutor:
 
     def _launch(self, pending: "PendingAdvance") -> None:
         blocks = self._blocks[pending.population]
-        pending.refs = [actor.advance.remote(pending.round_index, self._state_round[pending.population],
+        pending.refs = [actor.advance.remote(pending.population, pending.round_index,
+                                             self._state_round[pending.population],
                                              pending.tau, pending.stochastic, pending.others_ref,
                                              None if pending.tuning is None
                                              else slice_chains(pending.tuning, a, b), pending.adapt)
@@ -461,18 +503,17 @@ class RayExecutor:
         return self.result(self.submit(population, round_index, tau, stochastic, others, tuning, adapt))
 
     def _kill_actors(self) -> None:
-        for actors in self._actors.values():
-            for actor in actors:
-                ray.kill(actor, no_restart=True)
+        for actor in {id(a): a for actors in self._actors.values() for a in actors}.values():
+            ray.kill(actor, no_restart=True)
         self._actors.clear()
 
     def close(self) -> None:
-        global _started_ray
+        global _started_ray, _started_local_ray
         if ray.is_initialized():
             self._kill_actors()
             if self._owns_ray:
                 ray.shutdown()
-                _started_ray = False
+                _started_ray = _started_local_ray = False
         self._actors.clear()
         self._owns_ray = False
 

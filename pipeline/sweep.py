@@ -1,7 +1,7 @@
 """`make sweep`: a method x seed grid run as concurrent Ray tasks, tracked as one parent MLflow run.
 
-Each cell is one ordinary experiment (executor=local: its chains vectorised inside one Ray worker
-process, XLA on one core), so a 2-core laptop runs two cells at a time and a cluster as many as
+Each cell is one ordinary experiment (executor=local inside one Ray worker process, XLA on one
+thread), so a 2-core laptop runs two cells at a time and a cluster as many as
 it has CPUs. A cell records what it would log (tracking.RecordingTracker) and returns it with its
 summary and the Ray node it ran on (cells.csv's node_id); the driver alone writes MLflow: one
 parent run for the sweep and a nested run per cell, and a table of the test metrics (mean and std
@@ -188,7 +188,7 @@ def run_sweep(task: str, methods: Sequence[str], seeds: Sequence[int],
 
     from pipeline.coordinator import new_run_id, run_dir_for
     from pipeline.runtime import configure_jax
-    from pipeline.ray_executor import _driver_cache_dir, actor_env_vars, ensure_ray
+    from pipeline.ray_executor import driver_cache_dir, actor_env_vars, ensure_ray
     from pipeline.tracking import make_tracker
 
     console = console or Console(stderr=True)
@@ -211,7 +211,8 @@ def run_sweep(task: str, methods: Sequence[str], seeds: Sequence[int],
                            "cells": len(configs)})
     owns_ray = ensure_ray(address or first.ray.address)
     configure_jax()
-    env = {**actor_env_vars(), "RADIUM_JAX_CACHE_DIR": _driver_cache_dir()}  # one cache for all
+    # one cache for all; a cell has one CPU, so its chains run on one thread
+    env = {**actor_env_vars(), "RADIUM_JAX_CACHE_DIR": driver_cache_dir(), "RADIUM_CHAIN_THREADS": "1"}
     remote = ray.remote(num_cpus=1, max_retries=2)(_run_cell).options(runtime_env={"env_vars": env})
     start = time.perf_counter() - float(record.get("wall_time_seconds", 0.0))
     status = "FAILED"

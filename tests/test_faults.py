@@ -29,7 +29,7 @@ from pipeline.coordinator import resume_experiment, run_experiment
 
 ray = pytest.importorskip("ray")
 
-from test_ray_executor import assert_same_run  # noqa: E402
+from run_compare import assert_identical_runs, result_from_run_dir  # noqa: E402
 
 ROOT = Path(__file__).resolve().parent.parent
 PLUGIN = ROOT / "tests" / "plugins" / "fault_tasks.py"
@@ -157,16 +157,6 @@ def _only_run_dir(root: Path):
     return dirs[0] if len(dirs) == 1 else None
 
 
-def _result_from(run_dir: Path, summary: dict):
-    from hardware_export.parquet import read_failure_set, read_policy
-    from pipeline.coordinator import RunResult
-
-    theta, _ = read_policy(run_dir / "policy.parquet")
-    failures, _ = read_failure_set(run_dir / "failures.parquet")
-    phis = failures["phi"]
-    return RunResult(summary["run_id"], run_dir, summary, theta, phis)
-
-
 def test_killed_actor_ctrl_c_killed_driver_then_resume(ray_cluster, tmp_path, monkeypatch, reference):
     """One run, disturbed three times (each driver start and each actor restart costs seconds of
     CPU, so one run takes all the faults):
@@ -187,7 +177,8 @@ def test_killed_actor_ctrl_c_killed_driver_then_resume(ray_cluster, tmp_path, mo
     try:
         paused_at = _checkpoint_round(run_dir)
         actors = _driver_chain_actors(driver.pid)
-        assert len(actors) == 2 and all(a["State"] == "ALIVE" for a in actors.values()), actors
+        # one actor: the four chains of both populations (chains_per_actor=4)
+        assert len(actors) == 1 and all(a["State"] == "ALIVE" for a in actors.values()), actors
         victim_id = min(actors)
         victim = psutil.Process(actors[victim_id]["Pid"])
         victim.kill()
@@ -198,7 +189,8 @@ def test_killed_actor_ctrl_c_killed_driver_then_resume(ray_cluster, tmp_path, mo
     finally:
         driver.send_signal(signal.SIGCONT)
     noticed = _wait_for_restart(run_dir, driver)
-    # rounds after the pause call every actor: the second one at the latest meets the dead one
+    # the first call after the pause meets the dead actor (its round, or the next one if that round's
+    # call had already returned)
     assert noticed.round_index <= paused_at + 2, (paused_at, noticed.round_index)
     restarted = _driver_chain_actors(driver.pid)[victim_id]
     assert restarted["NumRestarts"] >= 1 and restarted["Pid"] != victim.pid, restarted
@@ -238,7 +230,7 @@ def test_killed_actor_ctrl_c_killed_driver_then_resume(ray_cluster, tmp_path, mo
     assert run.info.status == "FINISHED"
     steps = [m.step for m in client.get_metric_history(run.info.run_id, "tau")]
     assert sorted(steps) == list(range(1, ROUNDS + 1))  # every round once, none twice
-    assert_same_run(_result_from(run_dir, summary), reference)
+    assert_identical_runs(result_from_run_dir(run_dir), reference, "resumed after a fault")
 
 
 def test_resume_refuses_what_would_change_the_result(project, reference):

@@ -3,15 +3,14 @@
 The cluster is ray.cluster_utils.Cluster on this machine: a head with no CPUs (the driver's node,
 as in docs/cluster.md) and two worker nodes of one CPU each, told apart by a custom resource
 (node_a, node_b). The driver joins it with ray.init(address=...), which the executor and the
-sweep leave alone. The runs are test_ray_executor's tiny fixed-step power14 configs with both
-chains of a population in one actor (one start-up round: every actor compiles, or loads, a kernel
-of its own at once), and SPREAD scheduling puts the two actors on different nodes.
+sweep leave alone. The runs are test_ray_executor's tiny fixed-step power14 configs with one
+chain per actor (each actor holds that chain of both populations), and SPREAD scheduling puts
+the two actors on different nodes.
 
 The tests share one cluster and run in file order: the node-loss test removes a node, so it
-comes last. It is a strict expected failure for now: the actors' CPU shares add up to the whole
-cluster, so the lost node's actor could never be placed on the node left; it stops with
-ActorsCannotFit before removing anything rather than wait for a CPU that never comes, and turns
-into a failure (XPASS) once the shares leave that room.
+comes last. The actors' CPU shares leave room for a lost node's actors on the nodes left
+(pipeline.ray_executor.actor_num_cpus); the test checks that before it removes anything, so a
+layout without that room fails at once (ActorsCannotFit) rather than wait for a CPU that never comes.
 """
 
 from __future__ import annotations
@@ -19,7 +18,6 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
-import numpy as np
 import pandas as pd
 import pytest
 
@@ -28,10 +26,11 @@ from pipeline.coordinator import run_experiment
 
 ray = pytest.importorskip("ray")
 
-from test_ray_executor import FIXED_STEPS, SMALL, _numbers  # noqa: E402
+from run_compare import assert_identical_runs  # noqa: E402
+from test_ray_executor import FIXED_STEPS, SMALL  # noqa: E402
 
 WORKERS = ("a", "b")  # one CPU each, custom resource node_<name>
-RAY_RUN = SMALL + FIXED_STEPS + ["chains=2", "executor=ray", "ray.chains_per_actor=2"]
+RAY_RUN = SMALL + FIXED_STEPS + ["chains=2", "executor=ray", "ray.chains_per_actor=1"]
 LOCAL_RUN = SMALL + FIXED_STEPS + ["chains=2"]  # executor=local
 SWEEP = ("rounds=3", "steps_per_round=3", "quench_rounds=1", "chains=4",
          "evaluation.test_set_size=64")  # test_sweep's grid settings: kernels the suite shares
@@ -125,39 +124,19 @@ def ray_run(cluster):
     return _run_with_hook(load_config("power14", RAY_RUN), cluster)
 
 
-def assert_same_as_local(got, want):
-    """test_ray_executor.assert_same_run with no tolerance at all: each actor runs its population's
-    two chains in one block, the batch shape of executor=local, so the cluster's run equals the
-    local one to the last bit (final policy and failures, the summary's figures, every
-    non-timing column of rounds.csv). Layouts with other block sizes agree to float32 round-off
-    only (test_ray_executor)."""
-    np.testing.assert_array_equal(got.final_theta, want.final_theta)
-    np.testing.assert_array_equal(got.final_phis, want.final_phis)
-    assert got.summary["final_policy_chain"] == want.summary["final_policy_chain"]
-    for part in ("initial", "repaired", "failure_set", "step_sizes"):
-        g, w = _numbers(got.summary[part]), _numbers(want.summary[part])
-        assert g.keys() == w.keys(), part
-        for key in w:
-            np.testing.assert_array_equal(g[key], w[key], err_msg=f"{part}.{key}")
-    g, w = (pd.read_csv(r.run_dir / "rounds.csv") for r in (got, want))
-    assert list(g.columns) == list(w.columns) and len(g) == len(w) == got.summary["config"]["rounds"]
-    columns = [c for c in w.columns if not c.startswith(("time/", "faults/"))]
-    pd.testing.assert_frame_equal(g[columns], w[columns], check_exact=True)
-
-
 def test_actors_spread_over_both_worker_nodes(ray_run):
     result, seen = ray_run
     assert result.summary["timing"]["executor_startup"]["actors"] == 2
     assert sorted(seen.nodes) == [1, 2, 3]
     for step, nodes in seen.nodes.items():  # every round: one actor on each worker
-        assert sorted(nodes["repair"] + nodes["predict"]) == ["a", "b"], (step, nodes)
+        assert sorted(nodes["repair"]) == ["a", "b"] and nodes["predict"] == nodes["repair"], (step, nodes)
 
 
 def test_cluster_run_equals_local(ray_run, local_run):
     result, _ = ray_run
     assert result.summary["executor"] == "ray"
     assert (pd.read_csv(result.run_dir / "rounds.csv")["faults/actor_restarts"] == 0).all()
-    assert_same_as_local(result, local_run)
+    assert_identical_runs(result, local_run, "cluster run")
 
 
 def test_sweep_cells_run_on_both_nodes_and_only_the_driver_writes_mlflow(cluster, project,
@@ -204,13 +183,9 @@ def _check_actors_fit(startup: dict, node_cpus: float) -> None:
         raise ActorsCannotFit(
             f"{actors} chain actors asking for {share} CPU each do not fit on the remaining "
             f"worker's {node_cpus:g} CPU: the lost node's actors would wait for a CPU forever "
-            f"(pipeline.ray_executor.actor_num_cpus shares out every CPU of the cluster, and "
-            f"leaves none for a node's actors to restart on)")
+            f"(pipeline.ray_executor.actor_num_cpus)")
 
 
-@pytest.mark.xfail(raises=ActorsCannotFit, strict=True,
-                   reason="RayExecutor's actor CPU shares fill the whole cluster: a lost node's "
-                          "actors have no CPU left to restart on (actor_num_cpus)")
 def test_a_lost_node_s_actor_restarts_on_the_remaining_node(cluster, ray_run, local_run):
     """ray_run's config again, its two actors on the two workers. Worker b is removed (all its
     processes killed) after round 1 is logged, while round 2's prediction is in flight: Ray
@@ -222,14 +197,13 @@ def test_a_lost_node_s_actor_restarts_on_the_remaining_node(cluster, ray_run, lo
 
     def remove_b(step, seen):
         if step == 1:
-            placed = sorted(seen.nodes[1]["repair"] + seen.nodes[1]["predict"])
-            assert placed == ["a", "b"], seen.nodes[1]
+            assert sorted(seen.nodes[1]["repair"]) == ["a", "b"], seen.nodes[1]
             _check_actors_fit(seen.executor.startup, node_cpus=1.0)
             cluster.cluster.remove_node(cluster.workers["b"])
 
     result, seen = _run_with_hook(load_config("power14", RAY_RUN), cluster, remove_b)
     rounds = result.summary["config"]["rounds"]
-    assert seen.nodes[rounds] == {"repair": ["a"], "predict": ["a"]}
+    assert seen.nodes[rounds] == {"repair": ["a", "a"], "predict": ["a", "a"]}
     restarts = pd.read_csv(result.run_dir / "rounds.csv")["faults/actor_restarts"]
     assert restarts.iloc[0] == 0 and restarts.iloc[-1] >= 1
-    assert_same_as_local(result, local_run)
+    assert_identical_runs(result, local_run, "cluster run")

@@ -72,3 +72,21 @@ def test_no_start_up_line_when_progress_is_off():
     with startup_display(terminal_console(out), "power57/r1", enabled=False):
         pass
     assert out.getvalue() == ""
+
+
+def test_a_run_on_its_own_local_ray_is_told_when_local_measured_faster(tmp_path):
+    import json
+
+    from pipeline.executor import single_machine_advice
+
+    bench = tmp_path / "benchmarks" / "results" / "executors_power57.json"
+    bench.parent.mkdir(parents=True)
+    medians = {"local": {"wall_s_warm": 20.0}, "ray_auto": {"wall_s_warm": 40.0}}
+    bench.write_text(json.dumps({"medians": medians}))
+    line = single_machine_advice("ray", {"local_ray": 1.0}, bench)
+    assert "executor=local took 0.50x ray's wall time" in line and "benchmarks/results/" in line
+    assert single_machine_advice("ray", {"local_ray": 0.0}, bench) is None  # a cluster's run
+    assert single_machine_advice("local", {}, bench) is None
+    medians["local"]["wall_s_warm"] = 41.0
+    bench.write_text(json.dumps({"medians": medians}))
+    assert single_machine_advice("ray", {"local_ray": 1.0}, bench) is None  # ray no slower: nothing to say
