@@ -30,11 +30,10 @@ from pipeline.runtime import configure_jax  # noqa: E402
 configure_jax(os.environ.get("RADIUM_JAX_CACHE_DIR") or ROOT / ".jax_cache")
 
 
-# Ray modules that get a worker (and a local Ray) of their own; the other Ray modules share one.
-# None now: on one worker the Ray modules share one local Ray and, in memory, the kernels of their
-# local power14 reference runs (the same chains and steps); on a shared CI host the suite's CPU
-# time, not its wall time on an idle machine, sets how long it takes.
-SEPARATE_RAY_MODULES: tuple[str, ...] = ()
+# Ray modules that get a worker (and a local Ray) of their own; the other Ray modules share one
+# local Ray and, in memory, the kernels of their power14 reference runs. test_placement's highway
+# case runs for minutes in processes of its own, so it goes beside the other Ray modules.
+SEPARATE_RAY_MODULES: tuple[str, ...] = ("test_placement",)
 # modules that share a per-process cached fixture (bundle_helpers.tiny_search_bundle and
 # tiny_car_bundle: a tiny run and its export) run on one worker, so each is built once
 SHARED_FIXTURE_GROUPS = {"test_bundle_manifest": "search-bundle", "test_robotarium_bundle": "search-bundle",

@@ -1,4 +1,5 @@
-"""Two runs compared bit for bit: what the placement, executor and fault tests require."""
+"""Two runs compared bit for bit (what the placement, executor and fault tests require), and the
+project folder those modules' runs share."""
 
 from __future__ import annotations
 
@@ -7,6 +8,7 @@ from pathlib import Path
 
 import numpy as np
 import pandas as pd
+import pytest
 
 
 def summary_figures(tree, prefix=""):
@@ -40,3 +42,17 @@ def result_from_run_dir(run_dir: Path):
     theta, _ = read_policy(run_dir / "policy.parquet")
     failures, _ = read_failure_set(run_dir / "failures.parquet")
     return RunResult(summary["run_id"], run_dir, summary, theta, failures["phi"])
+
+
+def module_project(name: str):
+    """A module-scoped fixture: $RADIUM_PROJECT_DIR set to a fresh folder `name` for the module's runs."""
+
+    @pytest.fixture(scope="module")
+    def project(tmp_path_factory):
+        mp = pytest.MonkeyPatch()
+        root = tmp_path_factory.mktemp(name)
+        mp.setenv("RADIUM_PROJECT_DIR", str(root))
+        yield root
+        mp.undo()
+
+    return project

@@ -26,7 +26,7 @@ from pipeline.coordinator import run_experiment
 
 ray = pytest.importorskip("ray")
 
-from run_compare import assert_identical_runs  # noqa: E402
+from run_compare import assert_identical_runs, module_project  # noqa: E402
 from test_ray_executor import FIXED_STEPS, SMALL  # noqa: E402
 
 WORKERS = ("a", "b")  # one CPU each, custom resource node_<name>
@@ -46,13 +46,7 @@ class Nodes:
         return self.names.get(node_id, node_id)
 
 
-@pytest.fixture(scope="module")
-def project(tmp_path_factory):
-    mp = pytest.MonkeyPatch()
-    root = tmp_path_factory.mktemp("multinode")
-    mp.setenv("RADIUM_PROJECT_DIR", str(root))
-    yield root
-    mp.undo()
+project = module_project("multinode")
 
 
 @pytest.fixture(scope="module")

@@ -35,13 +35,15 @@ TINY = ["rounds=2", "steps_per_round=2", "chains=3", "quench_rounds=1", "evaluat
 LAYOUTS = {"local": ["executor=local"], "ray auto": ["executor=ray", "ray.chains_per_actor=auto"],
            "ray 1": ["executor=ray", "ray.chains_per_actor=1"]}
 IN_SUBPROCESSES = {"highway"}
+# highway's rollouts cost seconds: one step per round is enough to meet accept/reject decisions
+EXTRA = {"highway": ["steps_per_round=1"]}
 
 
 def _cli_run(task: str, project: Path, layout: list[str], env: dict) -> object:
     """One run of `python -m pipeline experiment` in its own process; its RunResult."""
     before = set((project / "runs" / task).glob("*")) if (project / "runs" / task).exists() else set()
     subprocess.run([sys.executable, "-m", "pipeline", "experiment", task, "--no-progress", *TINY,
-                    *layout], cwd=ROOT, env=env, check=True,
+                    *EXTRA.get(task, []), *layout], cwd=ROOT, env=env, check=True,
                    stdout=subprocess.DEVNULL)
     (run_dir,) = set((project / "runs" / task).glob("*")) - before
     return result_from_run_dir(run_dir)

@@ -14,7 +14,7 @@ import pytest
 
 from pipeline.config import ConfigError, load_config
 from pipeline.coordinator import run_experiment
-from run_compare import assert_identical_runs
+from run_compare import assert_identical_runs, module_project
 
 ray = pytest.importorskip("ray")
 
@@ -26,13 +26,7 @@ SMALL = ["executor=local", "rounds=3", "steps_per_round=3", "quench_rounds=1", "
 FIXED_STEPS = ["repair.step_size=1e-6", "predict.step_size=1e-2"]
 
 
-@pytest.fixture(scope="module")
-def project(tmp_path_factory):
-    mp = pytest.MonkeyPatch()
-    root = tmp_path_factory.mktemp("project")
-    mp.setenv("RADIUM_PROJECT_DIR", str(root))
-    yield root
-    mp.undo()
+project = module_project("project")
 
 
 @pytest.fixture(scope="module")
