@@ -196,8 +196,8 @@ class RayConfig:
     """Where and how executor=ray runs the chains (ignored by executor=local)."""
 
     address: Optional[str] = None  # a running cluster; null: $RAY_ADDRESS, else a new local Ray
-    # chains per ChainActor: n >= 1 (1 = one actor per chain), or "auto": each population's
-    # chains spread over min(chains, cluster CPUs) actors (2 per population on 2 cores)
+    # chains per ChainActor (each holds its chains of both populations): n >= 1 (1 = one actor
+    # per chain), or "auto": the chains spread over min(chains, cluster CPUs) actors (2 on 2 cores)
     chains_per_actor: PositiveIntOrAuto = "auto"
     # actor failures (process deaths) a run survives: Ray restarts the actor, the coordinator
     # re-seeds it from the last completed round and runs that round again
