@@ -60,7 +60,13 @@ def _runs(task: str, project: Path) -> dict:
             for name, layout in LAYOUTS.items()}
 
 
-@pytest.mark.parametrize("task", ["power14", "grasp_box", "highway"])
+# highway's three runs take about 8 minutes on 2 cores (two compiles of its kernels and Ray
+# start-ups): too long for `make test`'s 15; RADIUM_TEST_HEAVY=1 runs it
+HEAVY = pytest.mark.skipif(os.environ.get("RADIUM_TEST_HEAVY") != "1",
+                           reason="highway's placement check takes minutes: RADIUM_TEST_HEAVY=1 runs it")
+
+
+@pytest.mark.parametrize("task", ["power14", "grasp_box", pytest.param("highway", marks=HEAVY)])
 def test_local_and_ray_layouts_give_identical_runs(ray_cluster, tmp_path, monkeypatch, task):
     monkeypatch.setenv("RADIUM_PROJECT_DIR", str(tmp_path))
     start = time.perf_counter()
