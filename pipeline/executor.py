@@ -290,7 +290,7 @@ EXECUTOR_BENCHMARK = Path(__file__).resolve().parent.parent / "benchmarks/result
 
 def single_machine_advice(executor: str, startup: dict[str, float],
                           benchmark: Path = EXECUTOR_BENCHMARK) -> str | None:
-    """One line for a run that started its own local Ray, if `make bench`'s committed executor
+    """One line for a run that started its own local Ray, if bench_executors.py's committed executor
     comparison found executor=local faster on one machine (None otherwise)."""
     import json
 
@@ -301,7 +301,7 @@ def single_machine_advice(executor: str, startup: dict[str, float],
     if ratio >= 1.0:
         return None
     return (f"executor: this run started a Ray of its own on this machine; on one machine "
-            f"executor=local took {ratio:.2f}x ray's wall time for power57 in make bench "
+            f"executor=local took {ratio:.2f}x ray's wall time for power57 in benchmarks/bench_executors.py "
             f"({benchmark.relative_to(benchmark.parents[2])}), with the same results: "
             f"EXECUTOR=local is the faster choice here, ray pays on a cluster (docs/cluster.md)")
 
