@@ -18,6 +18,8 @@ RUN ?=
 BUNDLE ?=
 POSES ?=
 LOG ?=
+TOPICS ?=
+comma := ,
 
 .PHONY: setup lock test test-fast experiment sweep study study-report bench mlflow-ui clean help
 .PHONY: export robotarium-analyze car-analyze pretrain render docs-images docs-config
@@ -38,6 +40,7 @@ help:
 	@echo "make export RUN=<run_id>        the hardware bundle bundles/<task>/<run_id>/ of a finished run"
 	@echo "make robotarium-analyze BUNDLE=bundles/search3v5/<run_id> POSES=poses_repaired_scenario0.npy   measured vs predicted (POSES='a.npy b.npy': several, with failure rates)"
 	@echo "make car-analyze BUNDLE=bundles/highway_car/<run_id> LOG=runs.csv   hardware vs predicted failure rates (LOG='a.csv b.csv': several)"
+	@echo "make car-analyze BUNDLE=bundles/highway_car/<run_id> LOG='scenario3_nominal_run1 ...' TOPICS='ego=/odom,car0=/car0/pose'   rosbag2 recordings, one run each (TOPICS: the bundle README's defaults when left out)"
 	@echo "make pretrain TASK=highway      train a vision task's theta0 into envs/weights/<task>.npz (ARGS='--quick --out x.npz': a smoke run)"
 	@echo "make pretrain TASK=highway CHECK=1  retrain into a temporary file and compare with the shipped one"
 	@echo "make render TASK=highway        renders/<task>-seed<S>.png: what the policy sees (SEED=0)"
@@ -111,8 +114,8 @@ robotarium-analyze: setup
 	$(PY) -m hardware_export.robotarium_analyze $(BUNDLE) $(POSES) $(ARGS)
 
 car-analyze: setup
-	@test -n "$(BUNDLE)" -a -n "$(LOG)" || { echo "usage: make car-analyze BUNDLE=<bundle folder> LOG=<pose log .csv>"; exit 2; }
-	$(PY) -m hardware_export.car_analyze $(BUNDLE) $(LOG) $(ARGS)
+	@test -n "$(BUNDLE)" -a -n "$(LOG)" || { echo "usage: make car-analyze BUNDLE=<bundle folder> LOG=<pose log .csv, or rosbag2 folders, .db3 or .mcap files> [TOPICS=name=/topic,...]"; exit 2; }
+	$(PY) -m hardware_export.car_analyze $(BUNDLE) $(LOG) $(foreach t,$(subst $(comma), ,$(TOPICS)),--topic $(t)) $(ARGS)
 
 # make bench: each lasting benchmark's quick mode, results in bench-results/ (untracked);
 # UPDATE=1: their full runs, written over the committed baselines in benchmarks/results/

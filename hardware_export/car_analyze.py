@@ -1,12 +1,13 @@
 """What happened on the 1/10-scale car: hardware failure rates from logged runs, next to the
 simulation's prediction for the same scenarios.
 
-Reads a highway_car bundle and one or more pose logs (CSV, format in the bundle's README and
-hardware_export.car_log), scores every run with the bundle's outcome_rule.json (the simulator's
-collision check and cost J; J > J* is a failure) and prints, per scenario kind and policy, the
-hardware failure rate with a 95% Clopper-Pearson interval and the predicted rate.
+Reads a highway_car bundle and one or more pose logs (CSV files, hardware_export.car_log, or
+rosbag2 recordings, one run each, hardware_export.car_rosbag; formats in the bundle's README),
+scores every run with the bundle's outcome_rule.json (the simulator's collision check and cost
+J; J > J* is a failure) and prints, per scenario kind and policy, the hardware failure rate
+with a 95% Clopper-Pearson interval and the predicted rate.
 
-    python -m hardware_export.car_analyze BUNDLE LOG [LOG ...] [--json OUT]
+    python -m hardware_export.car_analyze BUNDLE LOG [LOG ...] [--topic NAME=TOPIC ...] [--json OUT]
 """
 
 from __future__ import annotations
@@ -15,13 +16,14 @@ import argparse
 import json
 import sys
 from pathlib import Path
-from typing import Any
+from typing import Any, Iterable
 
 import numpy as np
 
 from hardware_export.bundle import POLICIES, SCENARIO_KINDS, load_bundle
 from hardware_export.car import OUTCOME_RULE
 from hardware_export.car_log import LogError, read_car_log
+from hardware_export.car_rosbag import TopicError, is_bag, read_car_bag, topic_map
 from hardware_export.car_score import OutcomeScorer
 from hardware_export.parquet import BundleError
 
@@ -54,9 +56,20 @@ def _rate(k: int, n: int) -> dict[str, Any]:
     return {"failures": int(k), "runs": int(n), "rate": k / n, "ci": [float(low), float(high)]}
 
 
-def analyze(bundle_path: str | Path, log_paths: list[str | Path]) -> dict[str, Any]:
+def read_runs(bundle, rule, log_paths, scenarios: int, topics: dict[str, str]) -> list:
+    """The runs of every log: a bag's one run (its topics mapped by `topics`), a CSV's runs."""
+    start = bundle.json("policy.json")["start_state"]["ego_init"]
+    n_cars = int(rule["other_cars"])
+    return [run for path in log_paths
+            for run in (read_car_bag(path, topics, scenarios, POLICIES, start) if is_bag(path)
+                        else read_car_log(path, n_cars, scenarios, POLICIES))]
+
+
+def analyze(bundle_path: str | Path, log_paths: list[str | Path],
+            topics: Iterable[str] = ()) -> dict[str, Any]:
     """Every logged run scored, and the failure rates per scenario kind and policy (hardware
-    with a Clopper-Pearson interval, predicted on the same scenarios)."""
+    with a Clopper-Pearson interval, predicted on the same scenarios); `topics`: "NAME=TOPIC"
+    over car_rosbag's default mapping, for the bags among the logs."""
     bundle = load_bundle(bundle_path)
     if OUTCOME_RULE not in bundle.files:
         raise BundleError(f"{Path(bundle_path) / OUTCOME_RULE}: missing; not a car bundle "
@@ -64,8 +77,8 @@ def analyze(bundle_path: str | Path, log_paths: list[str | Path]) -> dict[str, A
     rule = bundle.json(OUTCOME_RULE)
     predicted = predictions(bundle)
     scenarios = len(predicted["repaired"]["cost"])
-    runs = [run for path in log_paths
-            for run in read_car_log(path, int(rule["other_cars"]), scenarios, POLICIES)]
+    mapping = topic_map(int(rule["other_cars"]), topics)
+    runs = read_runs(bundle, rule, log_paths, scenarios, mapping)
     scorer = OutcomeScorer(rule)
     level = float(rule["failure_level"])
     scored = []
@@ -89,15 +102,18 @@ def analyze(bundle_path: str | Path, log_paths: list[str | Path]) -> dict[str, A
                           "predicted": _rate(sum(o["predicted_failure"] for o in mine), len(mine))})
     return {"bundle": str(bundle.path), "logs": [str(p) for p in log_paths],
             "task": bundle.manifest["task"], "run_id": bundle.manifest["run_id"],
+            "topics": mapping if any(map(is_bag, log_paths)) else None,
             "failure_level": level, "confidence": CONFIDENCE, "runs": scored, "rates": rates}
 
 
 def report(result: dict[str, Any]) -> str:
     pct = lambda r: f"{100 * r['rate']:5.1f}%"  # noqa: E731
     lines = [f"{result['task']} run {result['run_id']}: {len(result['runs'])} logged runs; "
-             f"failure: J > {result['failure_level']}",
-             f"{'scenario':>8s}  {'kind':17s} {'index':>5s}  {'policy':8s} {'J hardware':>10s} "
-             f"{'J predicted':>11s}  failure hw/pred  collided hw/pred  min d (m)"]
+             f"failure: J > {result['failure_level']}"]
+    if result["topics"]:
+        lines.append("bag topics: " + ", ".join(f"{k}={v}" for k, v in result["topics"].items()))
+    lines.append(f"{'scenario':>8s}  {'kind':17s} {'index':>5s}  {'policy':8s} {'J hardware':>10s} "
+                 f"{'J predicted':>11s}  failure hw/pred  collided hw/pred  min d (m)")
     for o in sorted(result["runs"], key=lambda o: (o["scenario"], o["policy"], o["log"])):
         lines.append(f"{o['scenario']:8d}  {o['kind']:17s} {o['index']:5d}  {o['policy']:8s} "
                      f"{o['cost']:10.3f} {o['predicted_cost']:11.3f}  "
@@ -120,12 +136,17 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m hardware_export.car_analyze",
                                      description=__doc__.splitlines()[0])
     parser.add_argument("bundle", help="bundles/highway_car/<run_id>")
-    parser.add_argument("logs", nargs="+", help="pose logs (CSV, format in the bundle's README)")
+    parser.add_argument("logs", nargs="+", help="pose logs: CSV files, or rosbag2 recordings "
+                        "(a folder, .db3 or .mcap) named scenario<id>_<policy>[_...] (formats in "
+                        "the bundle's README)")
+    parser.add_argument("--topic", action="append", default=[], metavar="NAME=TOPIC",
+                        help="a bag's topic of ego, car<i> or drive (repeat it; defaults: "
+                             "ego=/odom, car<i>=/car<i>/pose, drive=/drive)")
     parser.add_argument("--json", help="also write the result as JSON here")
     args = parser.parse_args(argv)
     try:
-        result = analyze(args.bundle, args.logs)
-    except (BundleError, LogError) as err:
+        result = analyze(args.bundle, args.logs, args.topic)
+    except (BundleError, LogError, TopicError) as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
     print(report(result))

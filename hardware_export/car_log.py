@@ -34,7 +34,8 @@ def pose_columns(n_cars: int) -> list[str]:
 
 @dataclass
 class LoggedRun:
-    """One policy's run on one scenario: poses per logged time, and where its rows are."""
+    """One policy's run on one scenario: poses per logged time, and where its rows are (no lines
+    for a run read from a bag: hardware_export.car_rosbag)."""
 
     path: str
     scenario: int
@@ -42,8 +43,8 @@ class LoggedRun:
     t: np.ndarray          # (K,) s since the policy's first action, increasing
     ego: np.ndarray        # (K, 3) x m, y m, yaw rad, track frame
     others: np.ndarray     # (K, cars, 3)
-    first_line: int
-    last_line: int
+    first_line: int | None
+    last_line: int | None
 
 
 def read_car_log(path: str | Path, n_cars: int, scenarios: int,

@@ -23,6 +23,14 @@ def quaternion_yaw(x: float, y: float, z: float, w: float) -> float:
     return math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
 
 
+def odom_to_track(start, odom_x: float, odom_y: float, odom_yaw: float) -> tuple[float, float, float]:
+    """An odometry pose (odometry reset with the car at start = (x0, y0, yaw0, ...) of the track
+    frame) -> (x, y, yaw) in the track frame; car-analyze maps a logged ego odometry the same way."""
+    x0, y0, yaw0 = (float(v) for v in start[:3])
+    c, s = math.cos(yaw0), math.sin(yaw0)
+    return x0 + c * odom_x - s * odom_y, y0 + s * odom_x + c * odom_y, yaw0 + odom_yaw
+
+
 def depth_image_to_metres(image: np.ndarray, encoding: str, rows: int, cols: int,
                           depth_limit_m, miss_value_m: float = 0.0) -> np.ndarray:
     """A camera depth image (16UC1 mm or 32FC1 m, any size) -> (rows, cols) float32 metres:
@@ -86,9 +94,8 @@ class PolicyCore:
 
     def track_state(self, odom_x: float, odom_y: float, odom_yaw: float, speed: float) -> np.ndarray:
         """Odometry (reset at the start pose) -> [x, y, yaw, v] in the track frame."""
-        c, s = math.cos(self.yaw0), math.sin(self.yaw0)
-        return np.array([self.x0 + c * odom_x - s * odom_y, self.y0 + s * odom_x + c * odom_y,
-                         self.yaw0 + odom_yaw, speed], np.float32)
+        pose = odom_to_track((self.x0, self.y0, self.yaw0), odom_x, odom_y, odom_yaw)
+        return np.array([*pose, speed], np.float32)
 
     def act(self, depth_m: np.ndarray, ego_state: np.ndarray, elapsed_s: float) -> tuple[float, float]:
         """One control step: depth (rows, cols) m, ego_state (4,) track frame, time since start."""
