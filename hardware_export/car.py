@@ -108,6 +108,47 @@ steps. One run per scenario and policy in a file; give repeated runs in further 
 malformed log is refused with `error: <file>:<line>: ...` and exit code 2."""
 
 
+def bag_format(n_cars: int) -> str:
+    """The README's steps for recording a run as a rosbag2 (hardware_export.car_rosbag reads it)."""
+    from hardware_export.car_rosbag import DRIVE, EGO, ODOM_FRAME, POSE_TYPES, RUN_NAME, default_topics
+
+    topics = default_topics(n_cars)
+    others = [name for name in topics if name not in (EGO, DRIVE)]
+    types = ", ".join(f"`{t}`" for t in POSE_TYPES)
+    return f"""Recording a run as a rosbag2 (one bag per run; ROS 2's `ros2 bag record`, .db3 or .mcap):
+
+1. Name the bag after its run, `{RUN_NAME}`: `scenario`, the scenario id
+   above, `_`, the policy (`repaired` or `nominal`), then anything (a run number), e.g.
+   `ros2 bag record -o scenario3_nominal_run1 {' '.join(topics.values())}`.
+   A repeated run of a scenario and policy is another bag (`..._run2`), scored as a further run.
+2. Record these topics (the defaults; topics of other names are mapped with `TOPICS=`, step 4):
+   - `{topics[EGO]}` (`{EGO}`): the car's odometry as `ros2_policy_node.py` reads it
+     (`nav_msgs/msg/Odometry` in frame `{ODOM_FRAME}`, reset with the car at the start state of
+     `policy.json`), mapped to the track frame as the node maps it. An ego pose in any other
+     frame is taken as in the track frame (e.g. motion capture aligned with the track).
+   - {', '.join(f'`{topics[n]}` (`{n}`)' for n in others)}: other car i's pose in the
+     track frame (e.g. from motion capture; frame `{ODOM_FRAME}` is refused), car i in the order
+     of `other_cars.csv`.
+   - `{topics[DRIVE]}` (`{DRIVE}`): the node's commands; its first message is the policy's
+     first action, t = 0 of the run (only its times are read: any message type).
+   A pose topic may be {types}
+   (yaw from the quaternion, or Pose2D's theta). Times are the header stamps (Pose2D has none:
+   the bag's receive time), so the clocks of the machines that stamp them must agree.
+3. Start recording before the node starts (each pose topic needs a message at or before the
+   first command) and stop after the run is done (a collision, the finish line or the horizon).
+4. Score the bags: `make car-analyze BUNDLE=<this folder> LOG="scenario3_nominal_run1
+   scenario3_repaired_run1 ..."` (each a bag folder, or its single .db3 or .mcap file), with
+   `TOPICS="{EGO}=/vesc/odom,car0=/mocap/car0/pose"` where the topics have other names
+   (`--topic NAME=TOPIC`, repeated, for `python -m hardware_export.car_analyze`). Bags and CSV
+   logs may be given together; the report names the topics it read.
+
+Each topic's poses are interpolated linearly (yaw unwrapped) to the simulator's steps, as the
+CSV's are. A bag that cannot be scored (unreadable, not named after its run, a mapped topic
+missing or not a pose, times that do not increase, a pose topic that starts after the first
+command, or a recording that stops before the run is done) is refused with
+`error: <bag>: ...` and exit code 2."""
+
+
 def _first_true_time(flags: np.ndarray, times: np.ndarray) -> float | None:
     hit = np.flatnonzero(flags)
     return float(times[hit[0]]) if hit.size else None
@@ -374,9 +415,14 @@ Predicted cost J (failure above {ctx.task.failure_level}) of each scenario
 ## Scoring the runs at the lab
 
 `make car-analyze BUNDLE=<this folder> LOG=<log.csv>` (or `python -m hardware_export.car_analyze
-BUNDLE LOG [LOG ...] [--json OUT]`) scores each logged run with the simulator's rule, written in
-`{OUTCOME_RULE}`, and prints per scenario kind and policy the hardware failure rate with a 95%
-Clopper-Pearson interval next to the predicted rate on the same scenarios.
+BUNDLE LOG [LOG ...] [--topic NAME=TOPIC ...] [--json OUT]`) scores each logged run with the
+simulator's rule, written in `{OUTCOME_RULE}`, and prints each run's hardware and predicted cost
+J, failure, collision and closest distance, then per scenario kind and policy the hardware
+failure rate with a 95% Clopper-Pearson interval next to the predicted rate on the same
+scenarios (`--json OUT` writes it too; nothing is written when a log is refused). A log is a
+CSV of poses or a rosbag2 recording of one run.
 
 {log_format(n_cars)}
+
+{bag_format(n_cars)}
 """
