@@ -37,7 +37,8 @@ SEPARATE_RAY_MODULES: tuple[str, ...] = ("test_placement",)
 # modules that share a per-process cached fixture (bundle_helpers.tiny_search_bundle and
 # tiny_car_bundle: a tiny run and its export) run on one worker, so each is built once
 SHARED_FIXTURE_GROUPS = {"test_bundle_manifest": "search-bundle", "test_robotarium_bundle": "search-bundle",
-                         "test_car_bundle": "car-bundle", "test_car_analyze": "car-bundle"}
+                         "test_car_bundle": "car-bundle", "test_car_analyze": "car-bundle",
+                         "test_car_rosbag": "car-bundle"}
 
 
 # Modules whose tests start a local Ray of their own (a sweep's or a driver's), not only through
@@ -48,8 +49,9 @@ RAY_MODULES = {"test_ray_executor", "test_faults", "test_sweep", "test_study", "
 # local Ray shut down before them (a process joins one Ray at a time).
 OWN_CLUSTER_MODULES = {"test_multinode"}
 # Modules about the camera tasks and the renderer: their compiles are the suite's longest.
-VISION_MODULES = {"test_car_bundle", "test_car_analyze", "test_highway_tasks", "test_intersection_tasks",
-                  "test_drone_tasks", "test_grasp_tasks", "test_pretrain_check", "test_render"}
+VISION_MODULES = {"test_car_bundle", "test_car_analyze", "test_car_rosbag", "test_highway_tasks",
+                  "test_intersection_tasks", "test_drone_tasks", "test_grasp_tasks",
+                  "test_pretrain_check", "test_render"}
 # What else is too long for the fast tier (each tens of seconds of compiling or subprocesses on
 # 2 cores, in a `make test-fast --durations` run): modules, tests that use these fixtures, and
 # single tests as module::name (all its parameters) or module::name[parameter].

@@ -1,17 +1,17 @@
 """`make car-analyze`: logged car runs scored with the bundle's outcome rule against the prediction.
 
 Synthetic logs are made from the bundle's own simulated trajectories (ego from the Parquet
-arrays, other cars from other_cars.csv) with small noise; the tiny highway_car run's bundle is
-shared with tests/test_car_bundle.py (bundle_helpers.tiny_car_bundle).
+arrays, other cars from other_cars.csv) with small noise (tests/car_runs.py, shared with the bag
+tests in tests/test_car_rosbag.py); the tiny highway_car run's bundle is shared with
+tests/test_car_bundle.py (bundle_helpers.tiny_car_bundle).
 """
 
-import csv
 import json
 
-import numpy as np
 import pytest
 
 from bundle_helpers import tiny_car_bundle
+from car_runs import crash_into_car0, simulated_runs, write_log
 from hardware_export import load_bundle
 from hardware_export.bundle import POLICIES
 from hardware_export.car_analyze import analyze, main, predictions
@@ -23,47 +23,6 @@ COST_ATOL = 0.05           # J: 1 mm / 1 mrad of pose noise moves the cost far l
 @pytest.fixture(scope="module")
 def car_bundle():
     return load_bundle(tiny_car_bundle()[1])
-
-
-def simulated_runs(bundle):
-    """(scenario, policy) -> (times (T + 1,), ego (T + 1, 3), others (T + 1, n, 3)) of the
-    bundle's simulation: the ego's start, its recorded states, and the other cars' trajectories."""
-    arrays = {**{f"f.{k}": v for k, v in bundle.failures["arrays"].items()},
-              **{f"p.{k}": v for k, v in bundle.prior["arrays"].items()}}
-    with open(bundle.files["other_cars.csv"]) as fh:
-        rows = list(csv.DictReader(fh))
-    n_cars = 1 + max(int(r["car"]) for r in rows)
-    others = {}
-    for r in rows:
-        others.setdefault(int(r["scenario"]), [[] for _ in range(n_cars)])[int(r["car"])].append(
-            [float(r[k]) for k in ("x_m", "y_m", "yaw_rad")])
-    ego0 = np.asarray(bundle.json("policy.json")["start_state"]["ego_init"][:3])
-    n_fail = bundle.failures["phi"].shape[0]
-    runs = {}
-    for policy in POLICIES:
-        egos = np.concatenate([arrays[f"f.{policy}.ego"], arrays[f"p.{policy}.ego"]])
-        for s in range(egos.shape[0]):
-            ego = np.concatenate([ego0[None], egos[s, :, :3]])
-            steps = ego.shape[0]
-            runs[s, policy] = (0.1 * np.arange(steps), ego,
-                               np.asarray(others[s], float).transpose(1, 0, 2))
-    assert len(runs) == 2 * (n_fail + bundle.prior["phi"].shape[0])
-    return runs
-
-
-def write_log(path, runs, noise=0.0, seed=0):
-    """A car-analyze log of `runs` with Gaussian noise (m on x, y; rad on yaw) on every pose."""
-    rng = np.random.default_rng(seed)
-    n_cars = next(iter(runs.values()))[2].shape[1]
-    with open(path, "w", newline="") as fh:
-        w = csv.writer(fh)
-        w.writerow(["scenario", "policy", "t"] + pose_columns(n_cars))
-        for (s, policy), (t, ego, others) in runs.items():
-            poses = np.concatenate([ego[:, None], others], axis=1)
-            poses = poses + noise * rng.standard_normal(poses.shape)
-            for k in range(len(t)):
-                w.writerow([s, policy, f"{t[k]:.4f}", *(f"{v:.6f}" for v in poses[k].ravel())])
-    return path
 
 
 def test_a_log_of_the_simulation_reproduces_the_predicted_outcomes(car_bundle, tmp_path):
@@ -93,18 +52,6 @@ def test_a_log_of_the_simulation_reproduces_the_predicted_outcomes(car_bundle, t
         (k, p) for k in ("predicted_failure", "prior_sample") for p in POLICIES}
 
 
-def _crash_into_car0(t, ego, others, length):
-    """The run with the ego driven into car 0 at the step where that is the smallest jump: its
-    front-right corner on car 0's centre line, inside car 0, from then on."""
-    target = others[:, 0].copy()
-    target[:, 0] -= 0.5 * length - 0.015
-    target[:, 1] += 0.14
-    k = 1 + int(np.argmin(np.abs(ego[1:40, 0] - target[1:40, 0])))
-    crashed = ego.copy()
-    crashed[k:] = target[k:]
-    return t, crashed, others
-
-
 def test_a_crash_in_the_log_is_exactly_one_more_failure(car_bundle, tmp_path, capsys):
     runs = simulated_runs(car_bundle)
     base = analyze(car_bundle.path, [write_log(tmp_path / "base.csv", runs, noise=1e-3)])
@@ -114,7 +61,7 @@ def test_a_crash_in_the_log_is_exactly_one_more_failure(car_bundle, tmp_path, ca
     assert safe
     victim = (safe[0]["scenario"], "nominal")
     rule = car_bundle.json("outcome_rule.json")
-    runs[victim] = _crash_into_car0(*runs[victim], rule["car_length_m"])
+    runs[victim] = crash_into_car0(*runs[victim], rule["car_length_m"])
     log = write_log(tmp_path / "crash.csv", runs, noise=1e-3)
     out = tmp_path / "result.json"
     assert main([str(car_bundle.path), str(log), "--json", str(out)]) == 0
