@@ -63,7 +63,7 @@ SLOW_TESTS = {
     "test_power_flow::test_implicit_gradient_matches_backprop_through_newton",
     "test_power_flow::test_nonconverged_flow_is_finite_and_high",
     "test_power_task::test_gradients_match_finite_differences[power57]",
-    "test_policies::test_weight_grad_forms_agree_and_are_validated",
+    "test_conv_passes::test_unet_with_the_hand_written_passes_is_xlas_unet",
     "test_views::test_experiment_logs_views",
     "test_search_tasks::test_jit_matches_eager_and_batch_matches_single",
     "test_formation_tasks::test_jit_matches_eager_and_batch_matches_single",
@@ -74,7 +74,6 @@ SLOW_TESTS = {
     "test_fiedler::test_lowered_program_has_no_custom_call[10]",
     "test_lapack_guard::test_tasks_without_lapack_keep_the_overlap",
     "test_power_task::test_cost_batch_equals_vmap_cost[power57]",
-    "test_policies::test_unet_layer_impls_agree_and_are_validated",
     "test_formation_tasks::test_fiedler_value",
 }
 

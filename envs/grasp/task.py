@@ -17,7 +17,6 @@ import numpy as np
 from envs import priors
 from envs.grasp import scene as gs
 from envs.policies import make_unet
-from envs.policies.nets import UNET_ENCODER_WEIGHT_GRAD
 from envs.render import RenderConfig
 from envs.task import Task, blocks_from_sizes, shared_policy_batch
 from envs.weights import resolve_theta0
@@ -32,11 +31,9 @@ PHI_BLOCKS = (("object_x", 1, "m", "object centre x ~ N(0, 0.1^2)"),
               ("distractor_y", 1, "m", "distractor box y (x = -0.6) ~ N(-0.5, 0.5^2)"))
 
 
-def policy_network(layer_impls: dict[str, str] | None = None,
-                   encoder_weight_grad: str = UNET_ENCODER_WEIGHT_GRAD):
-    """The affordance U-Net: (64, 64, 1) depth / 2 m in, sigmoid mask (64, 64) + fingers (6,).
-    layer_impls, encoder_weight_grad: how its layers run (make_unet's defaults; benchmarks)."""
-    return make_unet((64, 64, 1), layer_impls=layer_impls, encoder_weight_grad=encoder_weight_grad)
+def policy_network():
+    """The affordance U-Net: (64, 64, 1) depth / 2 m in, sigmoid mask (64, 64) + fingers (6,)."""
+    return make_unet((64, 64, 1))
 
 
 def predict(net, theta, depth):
@@ -49,12 +46,9 @@ def affordance_mse(truth, mask):
     return jnp.mean((truth - mask) ** 2, axis=(-2, -1))
 
 
-def make_grasp_task(name: str, render: RenderConfig | None = None, theta0="pretrained",
-                    unet_layer_impls: dict[str, str] | None = None,
-                    unet_encoder_weight_grad: str = UNET_ENCODER_WEIGHT_GRAD) -> Task:
+def make_grasp_task(name: str, render: RenderConfig | None = None, theta0="pretrained") -> Task:
     """The task `name` in KINDS. render: a RenderConfig (64 x 64: the U-Net's input size; fewer
-    march steps for cheap tests); theta0: "pretrained" (envs/weights/<name>.npz) or an array;
-    unet_layer_impls, unet_encoder_weight_grad: how the U-Net's layers run (make_unet's defaults)."""
+    march steps for cheap tests); theta0: "pretrained" (envs/weights/<name>.npz) or an array."""
     if name not in KINDS:
         raise ValueError(f"unknown grasp task {name!r}; known: {', '.join(KINDS)}")
     kind = KINDS[name]
@@ -62,7 +56,7 @@ def make_grasp_task(name: str, render: RenderConfig | None = None, theta0="pretr
     if (cfg.width, cfg.height) != (64, 64):
         raise ValueError(f"{name}: the U-Net takes 64 x 64 images, render is "
                          f"{cfg.width} x {cfg.height}")
-    net = policy_network(unet_layer_impls, unet_encoder_weight_grad)
+    net = policy_network()
     layout = net.layout
     theta0_np = resolve_theta0(name, theta0, layout.size)[0]
     theta0_j = jnp.asarray(theta0_np)
