@@ -117,6 +117,7 @@ def throughput(name: str, repeats: int) -> dict:
 
 
 def main() -> int:
+    from envs.policies.conv_passes import conv_passes
     from envs.registry import VISION_TASKS
 
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -144,7 +145,8 @@ def main() -> int:
     for name in args.tasks.split(","):
         # the shared host's speed drifts by up to 2x over hours: every row says when it ran
         r = {"measured_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
-             "load_average_at_start": os.getloadavg(), **time_task(name, args.repeats)}
+             "load_average_at_start": os.getloadavg(), "conv_passes": conv_passes(),
+             **time_task(name, args.repeats)}
         if not args.no_single_thread:
             r["single_thread"] = single_thread(name, args.repeats)
         if not args.no_throughput:
