@@ -345,6 +345,13 @@ def _main(argv: list[str] | None) -> int:
     # key=value overrides may come after options too (`experiment power57 --seed 3 rounds=5`),
     # which a plain nargs="*" positional does not accept: collect those leftovers here.
     args, extra = parser.parse_known_args(argv)
+    from envs.policies.conv_passes import conv_passes
+
+    try:
+        conv_passes()  # a bad $RADIUM_CONV_PASSES stops here, not when a network is first traced
+    except ValueError as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
     if args.command in ("pretrain", "render"):
         if extra:
             parser.error(f"unrecognized arguments: {' '.join(extra)}")

@@ -11,6 +11,7 @@ from typing import Any
 
 import numpy as np
 
+from envs.policies.conv_passes import conv_passes
 from hardware_export.atomic import atomic_path, write_json
 from hardware_export.parquet import write_failure_set, write_policy
 from hardware_export.provenance import git_revision, versions
@@ -79,7 +80,7 @@ def write_run_outputs(state: RunState, outcome: RunOutcome, tracker: Tracker) ->
         "config": config.to_dict(), "method_flags": method._asdict(),
         "mlflow": {"tracking_uri": tracker.uri, "experiment": experiment_name(config),
                    "experiment_id": tracker.experiment_id, "run_id": tracker.run_id},
-        "versions": versions(), "git": provenance["git"], "git_resumed": outcome.git_resumed,
+        "versions": versions(), "conv_passes": conv_passes(), "git": provenance["git"], "git_resumed": outcome.git_resumed,
         "files": ["policy.parquet", "failures.parquet", "rounds.csv", "checkpoint.npz", "summary.json"],
     }
     write_json(run_dir / "summary.json", summary)

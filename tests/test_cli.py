@@ -19,3 +19,12 @@ def test_pretrain_and_render_refuse_the_seeds_experiments_refuse(command, seed, 
 def test_study_report_refuses_a_negative_runtime_trial_count(capsys):
     assert main(["study-report", "any-study", "--runtime-trials", "-1"]) == 2
     assert "--runtime-trials must be >= 0" in capsys.readouterr().err
+
+
+def test_a_bad_conv_passes_setting_is_an_error_before_any_work(monkeypatch, tmp_path, capsys):
+    monkeypatch.setenv("RADIUM_PROJECT_DIR", str(tmp_path))
+    monkeypatch.setenv("RADIUM_CONV_PASSES", "gpu")
+    assert main(["experiment", "power14", "--executor", "local"]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("error: $RADIUM_CONV_PASSES='gpu': allowed xla_cpu, xla")
+    assert not (tmp_path / "runs").exists()  # nothing written

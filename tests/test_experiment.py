@@ -42,6 +42,7 @@ def test_run_folder_and_summary(small_run):
         assert np.isfinite(m["mean_cost"]) and m["max_cost"] >= m["p99_cost"]
     assert summary["config"]["rounds"] == 4 and summary["seed"] == 0
     assert summary["versions"]["jax"] and summary["versions"]["mlflow"]
+    assert summary["conv_passes"] == "xla_cpu"  # the convolution passes the run's networks used
     assert summary["wall_time_seconds"] > 0
     assert summary["repair_verdict"] == repair_verdict(summary["initial"], summary["repaired"])
     assert not list(run_dir.glob(".*tmp"))
