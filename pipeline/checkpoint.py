@@ -4,7 +4,8 @@ The RADIUM chains carry no state between rounds but their positions (the sampler
 against each round's target) and every key derives from (seed, population, chain, round), so a
 checkpoint is the two populations, their log-densities, the best chain, the metric history and
 the config. It is one `.npz` (arrays plus a JSON header, no pickle), replaced atomically after
-every round: a reader sees the previous round's checkpoint or this one, never half of one.
+every round: a reader sees the previous round's checkpoint or this one, never half of one. Its
+JSON header also holds the run's resume header (pipeline.resume): a run's parts are its rounds.
 """
 
 from __future__ import annotations
@@ -20,9 +21,13 @@ import numpy as np
 
 from hardware_export.atomic import atomic_path, json_default
 from hardware_export.provenance import config_hash
+from pipeline.resume import HEADER_KEY, RECORD_FILES, RecordHeader, ResumeError
 
-CHECKPOINT_FILE = "checkpoint.npz"
+CHECKPOINT_FILE = RECORD_FILES["run"]
 SCHEMA_VERSION = 1
+# Checkpoint.extra key of a run saved before its initial evaluation: there is no round 0 yet,
+# so resuming it starts over from round 0 (same run id, same MLflow run).
+BEFORE_ROUND_0 = "before_round_0"
 
 
 class CheckpointError(RuntimeError):
@@ -56,7 +61,43 @@ class Checkpoint:
                 "history": self.history, "config": self.config,
                 "config_hash": config_hash(self.config), "run_id": self.run_id,
                 "mlflow_run_id": self.mlflow_run_id, "elapsed_seconds": self.elapsed_seconds,
-                "extra": self.extra}
+                "extra": self.extra, HEADER_KEY: run_header(self).to_json()}
+
+
+def run_part_names(rounds: int) -> tuple[str, ...]:
+    """A run's parts: "0" (the initial evaluation), then its rounds "1" to str(rounds)."""
+    return tuple(str(i) for i in range(rounds + 1))
+
+
+def run_header(checkpoint: Checkpoint, finished: bool = False) -> RecordHeader:
+    """The resume header of the run `checkpoint` is of: the rounds up to its round done (none
+    before its initial evaluation); finished once its summary.json is written."""
+    before_round_0 = bool(checkpoint.extra.get(BEFORE_ROUND_0, False))
+    done = () if before_round_0 else run_part_names(checkpoint.round_index)
+    return RecordHeader(kind="run", id=checkpoint.run_id, task=checkpoint.config.get("task"),
+                        plan=checkpoint.config, parts_total=int(checkpoint.config["rounds"]) + 1,
+                        parts_done=done, status="finished" if finished else "running")
+
+
+@dataclass(frozen=True)
+class RunRecord:
+    """A run as resuming sees it (a pipeline.resume.ResumableJob): its folder and checkpoint.
+
+    Why: the checkpoint is not written after the last round, so summary.json says it finished."""
+
+    run_dir: Path
+    checkpoint: Checkpoint
+
+    @classmethod
+    def load(cls, run_dir: Path) -> RunRecord:
+        return cls(Path(run_dir), load_checkpoint(run_dir))
+
+    @property
+    def header(self) -> RecordHeader:
+        return run_header(self.checkpoint, finished=(self.run_dir / "summary.json").exists())
+
+    def part_names(self) -> tuple[str, ...]:
+        return run_part_names(int(self.checkpoint.config["rounds"]))
 
 
 def save_checkpoint(run_dir: Path, checkpoint: Checkpoint) -> Path:
@@ -113,12 +154,28 @@ def load_checkpoint(run_dir: Path) -> Checkpoint:
     for name, value in arrays.items():
         if value.ndim == 0 or value.shape[0] != chains:
             raise CheckpointError(f"{path}: {name} has shape {value.shape}, config.chains={chains}")
-    return Checkpoint(round_index=int(header["round_index"]), best_chain=int(header["best_chain"]),
-                      initial=header["initial"], repaired=header["repaired"],
-                      history=header["history"], config=header["config"], run_id=header["run_id"],
-                      mlflow_run_id=header.get("mlflow_run_id"),
-                      elapsed_seconds=float(header.get("elapsed_seconds", 0.0)),
-                      extra=header.get("extra", {}), **arrays)
+    checkpoint = Checkpoint(
+        round_index=int(header["round_index"]), best_chain=int(header["best_chain"]),
+        initial=header["initial"], repaired=header["repaired"], history=header["history"],
+        config=header["config"], run_id=header["run_id"], mlflow_run_id=header.get("mlflow_run_id"),
+        elapsed_seconds=float(header.get("elapsed_seconds", 0.0)), extra=header.get("extra", {}),
+        **arrays)
+    _check_resume_header(path, header, checkpoint)
+    return checkpoint
+
+
+def _check_resume_header(path: Path, header: dict[str, Any], checkpoint: Checkpoint) -> None:
+    """CheckpointError unless the stored resume header is the one the checkpoint's fields give
+    (a checkpoint written before resume headers existed has none: its fields give it)."""
+    if HEADER_KEY not in header:
+        return
+    try:
+        stored = RecordHeader.from_json(header[HEADER_KEY], path)
+    except ResumeError as err:
+        raise CheckpointError(str(err).removeprefix("resume: ")) from None
+    if stored != run_header(checkpoint):
+        raise CheckpointError(f"{path}: its resume header ({len(stored.parts_done)} parts done) "
+                              f"disagrees with its round {checkpoint.round_index} (edited by hand?)")
 
 
 # the header fields load_checkpoint needs (the others have defaults)

@@ -377,10 +377,10 @@ def _main(argv: list[str] | None) -> int:
     from pipeline.interrupts import Interrupted
 
     if args.resume:
-        if (args.method is not None or args.seed is not None or args.config is not None
-                or args.profile is not None):
-            parser.error("--resume continues a run with its own config: no --method, --seed, "
-                         "--config or --profile")
+        if args.config is not None or args.profile is not None:  # --method, --seed: overrides
+            print("error: resume: --config and --profile choose a new run's config; a resumed "
+                  "run goes on with its own", file=sys.stderr)
+            return 2
         if args.print_config:  # it would start the run instead
             parser.error("--print-config shows a new run's config; a resumed run's own is in "
                          "runs/<task>/<run_id>/checkpoint.npz (and its MLflow params)")

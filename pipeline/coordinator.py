@@ -20,7 +20,7 @@ from rich.console import Console
 
 from envs import make_task
 from hardware_export import provenance
-from pipeline.checkpoint import Checkpoint, CheckpointError, find_run_dir, load_checkpoint
+from pipeline.checkpoint import Checkpoint, RunRecord
 from pipeline.config import ExperimentConfig, config_from_dict
 from pipeline.evaluator import PolicyEvaluator, check_finite
 from pipeline.executor import ChainExecutor, make_executor, prepare_executor
@@ -28,7 +28,8 @@ from pipeline.interrupts import Interrupted, interrupt_guard
 from pipeline.outputs import write_run_outputs
 from pipeline.policy_source import starting_thetas
 from pipeline.progress import RoundDisplay, print_summary
-from pipeline.resume import runs_root_of, with_overrides
+from pipeline.resume import (ResumeError, find_record, parsed_overrides, parts_to_run, runs_root_of,
+                             with_overrides)
 from pipeline.round_pipeline import RoundPipeline, prefixed
 from pipeline.run_state import BEFORE_ROUND_0, RunOutcome, RunState, run_dir_for, runs_root
 from pipeline.runtime import configure_jax
@@ -81,16 +82,16 @@ def resume_experiment(run_id: str, overrides: tuple[str, ...] | list[str] = (), 
                       console=None, tracker: Tracker | None = None) -> RunResult:
     """Continue run `run_id` from its last checkpointed round, into the same MLflow run.
 
-    The config is the run's own (from its checkpoint); only where it runs may be overridden
+    The config is the run's own (its record's plan); only where it runs may be overridden
     (RESUME_OVERRIDABLE), so the result equals that of an uninterrupted run. A run stopped
     before its initial evaluation starts over from round 0, with the same id and MLflow run.
     """
-    run_dir = find_run_dir(runs_root_of(overrides), run_id, task)
-    if (run_dir / "summary.json").exists():
-        raise CheckpointError(f"resume: run {run_id} already finished ({run_dir / 'summary.json'})")
-    checkpoint = load_checkpoint(run_dir)
-    config = config_from_dict(with_overrides(checkpoint.config, overrides, RESUME_OVERRIDABLE))
-    return run_experiment(config, run_id=run_id, console=console, checkpoint=checkpoint,
+    record = RunRecord.load(find_record("run", run_id, runs_root_of(overrides), task))
+    if record.header.status == "finished":
+        raise ResumeError(f"resume: run {run_id} already finished ({record.run_dir / 'summary.json'})")
+    config = config_from_dict(with_overrides("run", record.header.plan, parsed_overrides(overrides),
+                                             RESUME_OVERRIDABLE))
+    return run_experiment(config, run_id=run_id, console=console, checkpoint=record.checkpoint,
                           tracker=tracker)
 
 
@@ -190,7 +191,9 @@ def run_experiment(config: ExperimentConfig, run_id: str | None = None, console=
     resumed = checkpoint is not None
     # until the run's first checkpoint a Ctrl-C leaves nothing to resume: a plain KeyboardInterrupt
     state = _open_run(config, task, method, run_id, checkpoint, step_sizes, wall_start)
-    starts_over = state.before_round_0  # no initial evaluation yet: the run begins at round 0
+    parts = parts_to_run(state.record)  # "0": no initial evaluation yet, the run begins there
+    starts_over, first_round = "0" in parts.to_run, next(
+        (int(p) for p in parts.to_run if p != "0"), config.rounds + 1)
     code = provenance.git_revision() or "unknown"  # the code this process runs, read before any round
     status, executor = "FAILED", None
     try:
@@ -198,7 +201,6 @@ def run_experiment(config: ExperimentConfig, run_id: str | None = None, console=
         keys = init_keys(config.seed)
         test_phis = np.asarray(task.sample_phi(keys.test_set, config.evaluation.test_set_size),
                                np.float32)
-        first_round = state.checkpoint.round_index + 1
         failures_only_rounds = not method.repair or any(
             i % config.evaluation.test_every and i != config.rounds
             for i in range(first_round, config.rounds + 1))

@@ -10,6 +10,8 @@ import contextlib
 import signal
 import threading
 
+from pipeline.resume import resume_command
+
 
 @contextlib.contextmanager
 def interrupt_guard():
@@ -38,5 +40,5 @@ class Interrupted(KeyboardInterrupt):
 
     def __init__(self, run_id: str, task: str, round_index: int):
         super().__init__(f"run {run_id} interrupted after round {round_index}; continue it with "
-                         f"`make experiment TASK={task} RESUME={run_id}`")
+                         f"`{resume_command('run', run_id, task)}`")
         self.run_id, self.task, self.round_index = run_id, task, round_index

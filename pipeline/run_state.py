@@ -13,16 +13,14 @@ from typing import Any
 
 import numpy as np
 
-from pipeline.checkpoint import Checkpoint, save_checkpoint
+from pipeline.checkpoint import BEFORE_ROUND_0, Checkpoint, RunRecord, save_checkpoint
 from pipeline.config import ExperimentConfig
 from pipeline.runtime import project_dir
 from pipeline.tuning import tuning_to_json
 from radium_core.methods import Method
 from radium_core.rounds import ChainTuning
 
-# Checkpoint.extra key of a run saved before its initial evaluation: there is no round 0 yet,
-# so resuming it starts over from round 0 (same run id, same MLflow run).
-BEFORE_ROUND_0 = "before_round_0"
+__all__ = ["BEFORE_ROUND_0", "RunOutcome", "RunState", "run_dir_for", "runs_root"]
 
 
 def runs_root(config: ExperimentConfig) -> Path:
@@ -51,6 +49,11 @@ class RunState:
     @property
     def run_id(self) -> str:
         return self.checkpoint.run_id
+
+    @property
+    def record(self) -> RunRecord:
+        """The run as resuming sees it (its header: the rounds done so far)."""
+        return RunRecord(self.run_dir, self.checkpoint)
 
     @property
     def before_round_0(self) -> bool:

@@ -17,7 +17,7 @@ def _checkpoint() -> Checkpoint:
     return Checkpoint(round_index=2, thetas=np.zeros((CHAINS, 4)), phis=np.ones((CHAINS, 2)),
                       theta_logdensity=np.zeros(CHAINS), phi_logdensity=np.zeros(CHAINS),
                       best_chain=1, initial={}, repaired={}, history=[],
-                      config={"task": "power14", "chains": CHAINS}, run_id="run-a")
+                      config={"task": "power14", "chains": CHAINS, "rounds": 4}, run_id="run-a")
 
 
 def _truncated(path):

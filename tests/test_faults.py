@@ -26,6 +26,7 @@ import pytest
 from pipeline.checkpoint import CHECKPOINT_FILE, CheckpointError, load_checkpoint
 from pipeline.config import ConfigError, load_config
 from pipeline.coordinator import resume_experiment, run_experiment
+from pipeline.resume import ResumeError
 
 ray = pytest.importorskip("ray")
 
@@ -234,14 +235,14 @@ def test_killed_actor_ctrl_c_killed_driver_then_resume(ray_cluster, tmp_path, mo
 
 
 def test_resume_refuses_what_would_change_the_result(project, reference):
-    with pytest.raises(CheckpointError, match="already finished"):
+    with pytest.raises(ResumeError, match="already finished"):
         resume_experiment(reference.run_id, task="power14")
     run_dir = reference.run_dir
     (run_dir / "summary.json").rename(run_dir / "summary.json.bak")
     try:
         with pytest.raises(ConfigError, match="seed cannot change when resuming"):
             resume_experiment(reference.run_id, ["seed=3"], task="power14")
-        with pytest.raises(CheckpointError, match="no run 'nope'"):
+        with pytest.raises(ResumeError, match="no run 'nope' of task power14"):
             resume_experiment("nope", task="power14")
     finally:
         (run_dir / "summary.json.bak").rename(run_dir / "summary.json")
@@ -257,7 +258,7 @@ def test_a_run_kept_elsewhere_without_its_mlflow_store_resumes(project):
         "executor=local", f"output.runs_dir={elsewhere}", f"tracking.uri=sqlite:///{project / 'a.db'}"]))
     assert done.run_dir.parent.parent == elsewhere
     (done.run_dir / "summary.json").unlink()  # as if stopped after its last checkpoint
-    with pytest.raises(CheckpointError, match="no run"):
+    with pytest.raises(ResumeError, match="no run"):
         resume_experiment(done.run_id, task="power14")
     there = [f"output.runs_dir={elsewhere}", f"tracking.uri=sqlite:///{project / 'empty.db'}"]
     with pytest.raises(ConfigError, match="pass tracking.enabled=false to resume without it"):
