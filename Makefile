@@ -79,8 +79,9 @@ experiment: setup
 		$(if $(METHOD),--method $(METHOD)) $(if $(SEED),--seed $(SEED)) \
 		$(if $(EXECUTOR),--executor $(EXECUTOR)) $(if $(PROFILE),--profile $(PROFILE)) $(ARGS)
 
+# RESUME=<id>: the run or sweep goes on with its own config or grid (pipeline.resume)
 sweep: setup
-	$(PY) -m pipeline sweep $(TASK) $(if $(RESUME),--resume $(RESUME),--methods $(METHODS) --seeds $(SEEDS) $(ARGS))
+	$(PY) -m pipeline sweep $(TASK) $(if $(RESUME),--resume $(RESUME),--methods $(METHODS) --seeds $(SEEDS)) $(ARGS)
 
 study: setup
 	$(PY) -m pipeline study --profile $(or $(PROFILE),laptop) $(if $(TASKS),--tasks $(TASKS)) \

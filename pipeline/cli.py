@@ -281,29 +281,20 @@ def _study(args) -> int:
 
 
 def _sweep(args, overrides) -> int:
-    from pipeline.sweep import parse_list, run_sweep
+    from pipeline.sweep import SweepRecord, cell_configs, parse_list, run_sweep
 
     runs_dir = None
     try:
-        if args.resume:
-            located = [o for o in overrides if o.startswith("output.runs_dir=")]  # where it is
-            rest = [o for o in overrides if o not in located]
-            given = [name for name, value in (("--methods", args.methods), ("--seeds", args.seeds),
-                                              ("key=value overrides", rest)) if value]
-            if given:
-                raise ConfigError(f"--resume continues a sweep with its own grid and overrides: "
-                                  f"no {', '.join(given)} (only output.runs_dir=, to say where it is)")
-            from pipeline.sweep import load_sweep_record
-
+        methods = parse_list("--methods", args.methods or ",".join(COMPARED_METHODS), METHOD_NAMES)
+        seeds = parse_list("--seeds", args.seeds or "0,1,2,3", kind=int)
+        if args.resume:  # its own grid; output.runs_dir= says where it is
+            located = [o for o in overrides if o.startswith("output.runs_dir=")]
             runs_dir = located[-1].split("=", 1)[1] if located else None
-            record = load_sweep_record(args.task, args.resume, runs_dir)
-            methods, seeds, overrides = record["methods"], record["seeds"], record["overrides"]
-        else:
-            methods = parse_list("--methods", args.methods or ",".join(
-                m for m in COMPARED_METHODS), METHOD_NAMES)
-            seeds = parse_list("--seeds", args.seeds or "0,1,2,3", kind=int)
-        from pipeline.sweep import cell_configs
-
+            rest = [o for o in overrides if o not in located]
+            given = {"methods": methods if args.methods else None,
+                     "seeds": seeds if args.seeds else None, "overrides": rest or None}
+            methods, seeds, overrides = SweepRecord.load(args.task, args.resume, runs_dir).grid(
+                {k: v for k, v in given.items() if v is not None})
         cell_configs(args.task, methods, seeds, overrides)  # every cell valid before Ray starts
     except ConfigError as err:
         print(f"error: {err}", file=sys.stderr)

@@ -8,10 +8,10 @@ parent run for the sweep and a nested run per cell, and a table of the test metr
 over seeds, per method) to the parent run and to runs/<task>/sweep-<id>/results.csv (rewritten
 after every finished cell, so a stopped sweep keeps the table of its finished cells). A cell
 whose worker dies is retried by Ray and resumes from its own checkpoint. `--resume <sweep_id>`
-continues a stopped sweep: finished cells are kept (a finished cell the driver had not logged yet
-left its record in <sweep dir>/unlogged/; one stopped before it could, finishes again from its
-final checkpoint), the others continue from their checkpoints or start, into the same parent run
-and table.
+continues a stopped sweep (pipeline.resume: its parts are its cells): the cells sweep.json lists
+as done are kept (a finished cell the driver had not logged yet left its record in
+<sweep dir>/unlogged/; one stopped before it could, finishes again from its final checkpoint),
+the others continue from their checkpoints or start, into the same parent run and table.
 """
 
 from __future__ import annotations
@@ -20,15 +20,18 @@ import json
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any, Mapping, Sequence
 
 import numpy as np
 
 from pipeline.config import METHOD_NAMES, ConfigError, ExperimentConfig, load_config
-from pipeline.resume import read_record
+from pipeline.resume import (RECORD_FILES, RecordHeader, find_record, parts_to_run,
+                             read_json_record, resume_command, runs_root_of, with_overrides,
+                             write_json_record)
 from pipeline.tracking import experiment_name
 
 TABLE_METRICS = ("failure_rate", "mean_cost", "p99_cost", "max_cost")
+SWEEP_FILE = RECORD_FILES["sweep"]  # <sweep dir>/sweep.json: its record (pipeline.resume)
 PENDING_RECORDS = "unlogged"  # <sweep dir>/unlogged/<cell run id>.json: a finished cell's MLflow
 # data, kept until the driver has logged it (a sweep resumed after Ctrl-C logs what is left here)
 
@@ -145,16 +148,64 @@ def _finished_cell(config: ExperimentConfig, run_id: str, parent_run_id: str | N
     return summary
 
 
-def load_sweep_record(task: str, sweep_id: str, runs_dir: str | None = None) -> dict[str, Any]:
-    """sweep.json of <runs_dir, default runs>/<task>/<sweep_id>/ (what `--resume` continues), checked."""
-    from pipeline.coordinator import run_dir_for
+def cell_name(method: str, seed: int) -> str:
+    """A cell's part name in its sweep's record ("r1-s0"); its run id is "<sweep id>-<name>"."""
+    return f"{method}-s{seed}"
 
-    where = [f"output.runs_dir={runs_dir}"] if runs_dir else []
-    path = run_dir_for(load_config(task, where), sweep_id) / "sweep.json"
-    record = read_record(path, f"--resume: no sweep {sweep_id!r} of task {task}: {path} does not exist")
-    if record.get("task") != task:
-        raise ConfigError(f"--resume: sweep {sweep_id} is of task {record.get('task')!r}, not {task!r}")
-    return record
+
+def sweep_header(sweep_id: str, task: str, methods: Sequence[str], seeds: Sequence[int],
+                 overrides: Sequence[str]) -> RecordHeader:
+    """The resume header of a new sweep: its grid, no cell done."""
+    return RecordHeader(kind="sweep", id=sweep_id, task=task,
+                        plan={"methods": list(methods), "seeds": list(seeds),
+                              "overrides": list(overrides)},
+                        parts_total=len(methods) * len(seeds))
+
+
+def _older_sweep_header(body: dict[str, Any]) -> RecordHeader:
+    """The header of a sweep.json written before headers existed: its grid, and no cell listed as
+    done (each is found done by its summary.json, as that version did)."""
+    return sweep_header(body["sweep_id"], body["task"], body["methods"], body["seeds"],
+                        body["overrides"])
+
+
+@dataclass
+class SweepRecord:
+    """A sweep as resuming sees it (a pipeline.resume.ResumableJob): sweep.json's header (its
+    grid, its finished cells) and the rest of that file (parent MLflow run, wall time, table)."""
+
+    folder: Path
+    header: RecordHeader
+    body: dict[str, Any]
+
+    @classmethod
+    def load(cls, task: str, sweep_id: str, runs_dir: str | None = None) -> SweepRecord:
+        """Sweep `sweep_id` of `task` under <runs_dir, default runs>/ (what `--resume` continues)."""
+        where = [f"output.runs_dir={runs_dir}"] if runs_dir else []
+        return cls.read(find_record("sweep", sweep_id, runs_root_of(where), task))
+
+    @classmethod
+    def read(cls, folder: Path) -> SweepRecord:
+        header, body = read_json_record(Path(folder) / SWEEP_FILE, _older_sweep_header)
+        return cls(Path(folder), header, body)
+
+    def part_names(self) -> tuple[str, ...]:
+        return tuple(cell_name(m, s) for m in self.header.plan["methods"]
+                     for s in self.header.plan["seeds"])
+
+    def grid(self, given: Mapping[str, Any] | None = None) -> tuple[list, list, list]:
+        """Its methods, seeds and overrides; `given` ones must be the same (ResumeError)."""
+        plan = with_overrides("sweep", self.header.plan, given or {}, ())
+        return plan["methods"], plan["seeds"], plan["overrides"]
+
+    @property
+    def wall_time_seconds(self) -> float:
+        """The sweep's wall time over its sessions so far (0 for a new sweep)."""
+        return float(self.body.get("wall_time_seconds", 0.0))
+
+    @property
+    def mlflow_parent_run_id(self) -> str | None:
+        return self.body.get("mlflow_parent_run_id")
 
 
 def cell_row(config: ExperimentConfig, run_id: str, summary: dict[str, Any]) -> dict[str, Any]:
@@ -188,89 +239,49 @@ def run_sweep(task: str, methods: Sequence[str], seeds: Sequence[int],
 
     from pipeline.coordinator import new_run_id, run_dir_for
     from pipeline.runtime import configure_jax
-    from pipeline.ray_executor import driver_cache_dir, actor_env_vars, ensure_ray
-    from pipeline.tracking import make_tracker
+    from pipeline.ray_executor import ensure_ray
 
     console = console or Console(stderr=True)
-    record = load_sweep_record(task, resume, resume_runs_dir) if resume else {}
-    if resume:
-        methods, seeds, overrides = record["methods"], record["seeds"], record["overrides"]
+    record = SweepRecord.load(task, resume, resume_runs_dir) if resume else None
+    if record is not None:
+        methods, seeds, overrides = record.grid()
     configs = cell_configs(task, methods, seeds, overrides)
-    first = configs[0]
     sweep_id = resume or sweep_id or f"sweep-{new_run_id()}"
-    sweep_dir = run_dir_for(first, sweep_id)
-    experiment = experiment_name(first)
-    parent = make_tracker(first.tracking.enabled, first.tracking.uri, experiment, sweep_id,
-                          tags={"task": task, "radium.sweep_id": sweep_id,
-                                "methods": ",".join(methods), "seeds": ",".join(map(str, seeds)),
-                                **(tags or {})},
-                          resume_run_id=record.get("mlflow_parent_run_id"))
-    if not resume:
-        parent.log_params({"task": task, "methods": ",".join(methods),
-                           "seeds": ",".join(map(str, seeds)), "overrides": " ".join(overrides),
-                           "cells": len(configs)})
-    owns_ray = ensure_ray(address or first.ray.address)
+    if record is None:
+        record = SweepRecord(run_dir_for(configs[0], sweep_id),
+                             sweep_header(sweep_id, task, methods, seeds, overrides), {})
+    parent = _parent_run(record, configs[0], tags, resumed=resume is not None)
+    owns_ray = ensure_ray(address or configs[0].ray.address)
     configure_jax()
-    # one cache for all; a cell has one CPU, so its chains run on one thread
-    env = {**actor_env_vars(), "RADIUM_JAX_CACHE_DIR": driver_cache_dir(), "RADIUM_CHAIN_THREADS": "1"}
-    remote = ray.remote(num_cpus=1, max_retries=2)(_run_cell).options(runtime_env={"env_vars": env})
-    start = time.perf_counter() - float(record.get("wall_time_seconds", 0.0))
-    status = "FAILED"
-    pending = {}
-    cells: list[dict[str, Any]] = []
-    about = {"sweep_id": sweep_id, "task": task, "methods": list(methods), "seeds": list(seeds),
-             "overrides": list(overrides), "cells_total": len(configs),
-             "mlflow_parent_run_id": parent.run_id}
+    start = time.perf_counter() - record.wall_time_seconds
+    status, pending = "FAILED", {}
     try:
-        for config in configs:
-            run_id = f"{sweep_id}-{config.method}-s{config.seed}"
-            record_file = sweep_dir / PENDING_RECORDS / f"{run_id}.json"
-            summary = (_finished_cell(config, run_id, parent.run_id, sweep_id, record_file, console)
-                       if resume else None)
-            if summary is not None:  # finished before the interruption: kept as it is
-                cells.append(cell_row(config, run_id, summary))
-                continue
-            pending[remote.remote(config.to_dict(), run_id, str(record_file))] = (config, run_id,
-                                                                                  record_file)
-        table = write_tables(sweep_dir, cells, methods, {  # at once: a stopped sweep can resume
-            **about, "wall_time_seconds": time.perf_counter() - start})
+        cells, to_run = _kept_cells(record, configs, parent.run_id, console, resume is not None)
+        record.header = record.header.with_started(
+            {cell_name(c.method, c.seed): run_id for c, run_id, _ in to_run})
+        _write_progress(record, cells, parent.run_id, start)  # at once: a stopped sweep resumes
         if resume:
             console.print(f"resuming {sweep_id}: {len(cells)} of {len(configs)} cells finished, "
-                          f"{len(pending)} to run", highlight=False)
-        while pending:
-            done, _ = ray.wait(list(pending), num_returns=1)
-            config, run_id, record_file = pending.pop(done[0])
-            out = ray.get(done[0])
-            summary, record = out["summary"], out["record"]
-            if first.tracking.enabled:
-                _log_cell(config, run_id, summary, record, parent.run_id, sweep_id, record_file)
-            else:
-                record_file.unlink(missing_ok=True)
-            row = cell_row(config, run_id, summary)
-            row["node_id"] = out["node_id"]  # where it ran (none for a cell kept on resume)
-            cells.append(row)
-            console.print(f"[{len(cells)}/{len(configs)}] {config.method} seed {config.seed}: test "
-                          f"FR {row['test_failure_rate']:.3f}, mean {row['test_mean_cost']:.3f}, "
-                          f"p99 {row['test_p99_cost']:.3f} ({row['wall_time_seconds']:.0f} s)",
-                          highlight=False)
-            table = write_tables(sweep_dir, cells, methods, {
-                **about, "wall_time_seconds": time.perf_counter() - start})
+                          f"{len(to_run)} to run", highlight=False)
+        pending = _submit_cells(to_run)
+        table = _collect_cells(record, pending, cells, parent.run_id, start, console)
         parent.log_metrics({f"{row['method']}/{key}": value for row in table
                             for key, value in row.items() if key not in ("method", "seeds")})
         parent.log_metrics({"sweep/wall_time_seconds": time.perf_counter() - start})
-        parent.log_artifacts(sweep_dir)
+        parent.log_artifacts(record.folder)
         status = "FINISHED"
         print_table(console, task, table)
-        return SweepResult(sweep_id, sweep_dir, cells, table, parent.run_id)
+        return SweepResult(sweep_id, record.folder, cells, table, parent.run_id)
     except KeyboardInterrupt:
         status = "KILLED"
         for ref in pending:
             ray.cancel(ref, force=True)
-        if cells:
-            console.print(f"sweep interrupted after {len(cells)} of {len(configs)} cells; their "
-                          f"table is in {sweep_dir}/results.csv (sweep.json: complete false)",
-                          highlight=False)
-        console.print(f"continue it with `make sweep TASK={task} RESUME={sweep_id}`", highlight=False)
+        if record.header.parts_done:
+            console.print(f"sweep interrupted after {len(record.header.parts_done)} of "
+                          f"{len(configs)} cells; their table is in {record.folder}/results.csv "
+                          f"(sweep.json: complete false)", highlight=False)
+        console.print(f"continue it with `{resume_command('sweep', sweep_id, task)}`",
+                      highlight=False)
         raise
     finally:
         parent.end(status)
@@ -278,27 +289,123 @@ def run_sweep(task: str, methods: Sequence[str], seeds: Sequence[int],
             ray.shutdown()
 
 
-def write_tables(sweep_dir: Path, cells: list[dict[str, Any]], methods: Sequence[str],
+def _parent_run(record: SweepRecord, first: ExperimentConfig, tags: dict[str, str] | None,
+                resumed: bool):
+    """The sweep's parent MLflow run: new, with the grid as params, or the resumed sweep's own."""
+    from pipeline.tracking import make_tracker
+
+    header = record.header
+    methods, seeds = ",".join(header.plan["methods"]), ",".join(map(str, header.plan["seeds"]))
+    parent = make_tracker(first.tracking.enabled, first.tracking.uri, experiment_name(first),
+                          header.id, tags={"task": header.task, "radium.sweep_id": header.id,
+                                           "methods": methods, "seeds": seeds, **(tags or {})},
+                          resume_run_id=record.mlflow_parent_run_id)
+    if not resumed:
+        parent.log_params({"task": header.task, "methods": methods, "seeds": seeds,
+                           "overrides": " ".join(header.plan["overrides"]),
+                           "cells": header.parts_total})
+    return parent
+
+
+def _kept_cells(record: SweepRecord, configs: list[ExperimentConfig], parent_run_id: str | None,
+                console, resumed: bool) -> tuple[list[dict[str, Any]], list[tuple]]:
+    """The table rows of the cells already finished (those the header lists as done, and, on
+    resume, any that finished unlogged) and (config, run id, record file) of those to run."""
+    from pipeline.coordinator import run_dir_for
+
+    done = parts_to_run(record).done
+    cells, to_run = [], []
+    for config in configs:
+        name = cell_name(config.method, config.seed)
+        run_id = f"{record.header.id}-{name}"
+        record_file = record.folder / PENDING_RECORDS / f"{run_id}.json"
+        summary_file = run_dir_for(config, run_id) / "summary.json"
+        summary = (json.loads(summary_file.read_text())
+                   if name in done and summary_file.exists() else None)
+        if summary is None and resumed:
+            summary = _finished_cell(config, run_id, parent_run_id, record.header.id,
+                                     record_file, console)
+        if summary is not None:  # finished before the interruption: kept as it is
+            cells.append(cell_row(config, run_id, summary))
+        else:
+            to_run.append((config, run_id, record_file))
+    return cells, to_run
+
+
+def _submit_cells(to_run: list[tuple]) -> dict:
+    """Each cell as a Ray task: {its object ref: (config, run id, record file)}."""
+    import ray
+
+    from pipeline.ray_executor import actor_env_vars, driver_cache_dir
+
+    # one cache for all; a cell has one CPU, so its chains run on one thread
+    env = {**actor_env_vars(), "RADIUM_JAX_CACHE_DIR": driver_cache_dir(), "RADIUM_CHAIN_THREADS": "1"}
+    remote = ray.remote(num_cpus=1, max_retries=2)(_run_cell).options(runtime_env={"env_vars": env})
+    return {remote.remote(config.to_dict(), run_id, str(record_file)): (config, run_id, record_file)
+            for config, run_id, record_file in to_run}
+
+
+def _collect_cells(record: SweepRecord, pending: dict, cells: list[dict[str, Any]],
+                   parent_run_id: str | None, start: float, console) -> list[dict[str, Any]]:
+    """Wait for each cell, log it to MLflow and add it to the table and record; the table."""
+    import ray
+
+    total = record.header.parts_total
+    table = results_table(cells, record.header.plan["methods"])
+    while pending:
+        done, _ = ray.wait(list(pending), num_returns=1)
+        config, run_id, record_file = pending.pop(done[0])
+        out = ray.get(done[0])
+        summary, recorder = out["summary"], out["record"]
+        if config.tracking.enabled:
+            _log_cell(config, run_id, summary, recorder, parent_run_id, record.header.id,
+                      record_file)
+        else:
+            record_file.unlink(missing_ok=True)
+        row = cell_row(config, run_id, summary)
+        row["node_id"] = out["node_id"]  # where it ran (none for a cell kept on resume)
+        cells.append(row)
+        console.print(f"[{len(cells)}/{total}] {config.method} seed {config.seed}: test "
+                      f"FR {row['test_failure_rate']:.3f}, mean {row['test_mean_cost']:.3f}, "
+                      f"p99 {row['test_p99_cost']:.3f} ({row['wall_time_seconds']:.0f} s)",
+                      highlight=False)
+        table = _write_progress(record, cells, parent_run_id, start)
+    return table
+
+
+def _write_progress(record: SweepRecord, cells: list[dict[str, Any]], parent_run_id: str | None,
+                    start: float) -> list[dict[str, Any]]:
+    """The tables and sweep.json of the cells done so far (write_tables); the record's header
+    now lists them as done."""
+    record.header = record.header.with_done(*(cell_name(r["method"], r["seed"]) for r in cells))
+    return write_tables(record.folder, cells, record.header, {
+        "mlflow_parent_run_id": parent_run_id, "wall_time_seconds": time.perf_counter() - start})
+
+
+def write_tables(sweep_dir: Path, cells: list[dict[str, Any]], header: RecordHeader,
                  about: dict[str, Any]) -> list[dict[str, Any]]:
     """cells.csv, results.csv and sweep.json of the cells done so far, each written atomically.
 
     Why: the driver rewrites them after every finished cell, so a sweep stopped after hours
-    (Ctrl-C, SIGTERM, a lost driver) keeps the table of what it finished; sweep.json says
-    whether the grid is complete (`cells_done` of `cells_total`)."""
+    (Ctrl-C, SIGTERM, a lost driver) keeps the table of what it finished; sweep.json's header
+    lists the finished cells (`parts_done`), what resuming skips."""
     import pandas as pd
 
-    from hardware_export.atomic import atomic_path, write_json
+    from hardware_export.atomic import atomic_path
 
-    cells.sort(key=lambda r: (list(methods).index(r["method"]), r["seed"]))
+    methods = list(header.plan["methods"])
+    cells.sort(key=lambda r: (methods.index(r["method"]), r["seed"]))
     table = results_table(cells, methods)
+    header = header.with_done(*(cell_name(r["method"], r["seed"]) for r in cells))
     sweep_dir.mkdir(parents=True, exist_ok=True)
     with atomic_path(sweep_dir / "cells.csv") as tmp:
         pd.DataFrame(cells).to_csv(tmp, index=False)
     with atomic_path(sweep_dir / "results.csv") as tmp:
         pd.DataFrame(table).to_csv(tmp, index=False)
-    write_json(sweep_dir / "sweep.json", {
-        **about, "cells_done": len(cells),
-        "complete": len(cells) == about.get("cells_total", len(cells)), "results": table})
+    write_json_record(sweep_dir / SWEEP_FILE, header, {  # the grid again, for people and tools
+        "sweep_id": header.id, "task": header.task, **header.plan, **about,
+        "cells_total": header.parts_total, "cells_done": len(cells),
+        "complete": header.status == "finished", "results": table})
     return table
 
 
@@ -337,3 +444,8 @@ def print_table(console, task: str, table: list[dict[str, Any]]) -> None:
         view.add_row(row["method"], str(row["seeds"]),
                      *(mean_pm_std(row, f"test_{k}") for k in ("failure_rate", "mean_cost", "p99_cost")))
     console.print(view)
+
+
+def load_sweep_record(task: str, sweep_id: str, runs_dir: str | None = None) -> SweepRecord:
+    """SweepRecord.load, by its older name (the study's, until it reads its own record so too)."""
+    return SweepRecord.load(task, sweep_id, runs_dir)

@@ -195,7 +195,7 @@ def test_a_continued_study_resumes_its_interrupted_sweep(isolated_project, monke
 
     import pipeline.sweep as sweep
     from pipeline.study import run_study
-    from pipeline.sweep import SweepResult, write_tables
+    from pipeline.sweep import SweepResult, sweep_header, write_tables
 
     calls = []
 
@@ -203,10 +203,8 @@ def test_a_continued_study_resumes_its_interrupted_sweep(isolated_project, monke
                    resume=None, sweep_id=None, resume_runs_dir=None):
         calls.append({"resume": resume, "sweep_id": sweep_id, "resume_runs_dir": resume_runs_dir})
         folder = isolated_project / (runs_dir or "runs") / task / (resume or sweep_id)
-        write_tables(folder, [], methods, {"sweep_id": resume or sweep_id, "task": task,
-                                           "methods": list(methods), "seeds": list(seeds),
-                                           "overrides": list(overrides), "cells_total": 2,
-                                           "wall_time_seconds": 5.0 * len(calls)})
+        write_tables(folder, [], sweep_header(resume or sweep_id, task, methods, seeds, overrides),
+                     {"wall_time_seconds": 5.0 * len(calls)})
         if len(calls) == 1:
             raise KeyboardInterrupt
         return SweepResult(resume or sweep_id, folder, [], [], None)

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from pipeline.config import ConfigError
-from pipeline.sweep import parse_list, results_table, write_tables
+from pipeline.sweep import parse_list, results_table, sweep_header, write_tables
 
 
 def _cell(method, seed, value):
@@ -47,23 +47,29 @@ def test_tables_after_each_cell_survive_an_interrupted_sweep(tmp_path):
 
     import pandas as pd
 
-    about = {"sweep_id": "sweep-x", "cells_total": 4}
+    header = sweep_header("sweep-x", "power14", ["r1", "gd_a"], [0, 1], ["rounds=3"])
+    about = {"wall_time_seconds": 1.0}
     cells = []
     for method, seed, value in [("gd_a", 0, 10.0), ("r1", 1, 3.0), ("r1", 0, 1.0)]:
         cells.append(_cell(method, seed, value))
-        write_tables(tmp_path, cells, ["r1", "gd_a"], about)
+        write_tables(tmp_path, cells, header, about)
     rows = pd.read_csv(tmp_path / "cells.csv")
     assert list(zip(rows["method"], rows["seed"])) == [("r1", 0), ("r1", 1), ("gd_a", 0)]
     table = pd.read_csv(tmp_path / "results.csv")
     assert list(table["method"]) == ["r1", "gd_a"] and list(table["seeds"]) == [2, 1]
     record = json.loads((tmp_path / "sweep.json").read_text())
     assert (record["cells_done"], record["complete"]) == (3, False)
+    assert (record["resume"]["parts_done"], record["resume"]["status"]) == (
+        ["r1-s0", "r1-s1", "gd_a-s0"], "running")  # what resuming skips
+    assert record["methods"] == ["r1", "gd_a"] and record["overrides"] == ["rounds=3"]
     cells.append(_cell("gd_a", 1, 30.0))
-    write_tables(tmp_path, cells, ["r1", "gd_a"], about)
+    write_tables(tmp_path, cells, header, about)
     record = json.loads((tmp_path / "sweep.json").read_text())
     assert (record["cells_done"], record["complete"]) == (4, True)
+    assert record["resume"]["status"] == "finished"
     assert not list(tmp_path.glob(".*.tmp")), "no temporary file left behind"
-    only_r1 = write_tables(tmp_path, cells[:2], ["r1", "gd_a", "r0"], about)
+    wider = sweep_header("sweep-x", "power14", ["r1", "gd_a", "r0"], [0, 1], [])
+    only_r1 = write_tables(tmp_path, cells[:2], wider, about)
     assert [row["method"] for row in only_r1] == ["r1"]  # methods with no finished cell: no row
 
 
@@ -89,12 +95,16 @@ def test_sweep_resume_arguments_are_checked(isolated_project, capsys):
     from pipeline.cli import main
 
     assert main(["sweep", "power14", "--resume", "sweep-nope"]) == 2
-    assert "no sweep 'sweep-nope' of task power14" in capsys.readouterr().err
-    assert main(["sweep", "power14", "--resume", "sweep-nope", "--seeds", "1", "rounds=2"]) == 2
-    assert "no --seeds, key=value overrides" in capsys.readouterr().err
+    assert "error: resume: no sweep 'sweep-nope' of task power14" in capsys.readouterr().err
     elsewhere = isolated_project / "elsewhere"  # output.runs_dir= says where the sweep is
     assert main(["sweep", "power14", "--resume", "sweep-nope", f"output.runs_dir={elsewhere}"]) == 2
     assert f"{elsewhere}/power14/sweep-nope/sweep.json does not exist" in capsys.readouterr().err
+    write_tables(isolated_project / "runs" / "power14" / "sweep-a", [],
+                 sweep_header("sweep-a", "power14", ["r1"], [0, 1], ["rounds=3"]), {})
+    assert main(["sweep", "power14", "--resume", "sweep-a", "--seeds", "1", "rounds=3"]) == 2
+    assert "error: resume: seeds cannot change when resuming a sweep" in capsys.readouterr().err
+    assert main(["sweep", "power14", "--resume", "sweep-a", "rounds=2"]) == 2
+    assert "error: resume: overrides cannot change" in capsys.readouterr().err
 
 
 SMOKE = ("rounds=3", "steps_per_round=3", "quench_rounds=1", "chains=4",
