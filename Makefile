@@ -33,7 +33,7 @@ help:
 	@echo "make sweep TASK=power14 METHODS=r1,r0,gd_a,gd_r,l2c SEEDS=0,1,2,3   the method x seed grid on Ray"
 	@echo "make sweep TASK=power14 RESUME=<sweep_id>   continue an interrupted sweep"
 	@echo "make study PROFILE=laptop       the comparison study (conf/study.yaml: PROFILE=default|paper|laptop|smoke, or paper,laptop) + docs/results.md"
-	@echo "make study PROFILE=laptop STUDY=<id>   go on with an interrupted study (its missing tasks)"
+	@echo "make study RESUME=<study_id>    continue an interrupted study with its own plan (TASKS=a,b: tasks to add)"
 	@echo "make study-report STUDY=<id>    rebuild a study's figures and tables from MLflow"
 	@echo "make export RUN=<run_id>        the hardware bundle bundles/<task>/<run_id>/ of a finished run"
 	@echo "make robotarium-analyze BUNDLE=bundles/search3v5/<run_id> POSES=poses_repaired_scenario0.npy   measured vs predicted (POSES='a.npy b.npy': several, with failure rates)"
@@ -79,13 +79,15 @@ experiment: setup
 		$(if $(METHOD),--method $(METHOD)) $(if $(SEED),--seed $(SEED)) \
 		$(if $(EXECUTOR),--executor $(EXECUTOR)) $(if $(PROFILE),--profile $(PROFILE)) $(ARGS)
 
-# RESUME=<id>: the run or sweep goes on with its own config or grid (pipeline.resume)
+# RESUME=<id>: the run, sweep or study goes on with its own config, grid or plan (pipeline.resume)
 sweep: setup
 	$(PY) -m pipeline sweep $(TASK) $(if $(RESUME),--resume $(RESUME),--methods $(METHODS) --seeds $(SEEDS)) $(ARGS)
 
+# STUDY=<id> is the older spelling of RESUME=<id>
 study: setup
-	$(PY) -m pipeline study --profile $(or $(PROFILE),laptop) $(if $(TASKS),--tasks $(TASKS)) \
-		$(if $(STUDY),--continue $(STUDY)) $(ARGS)
+	$(PY) -m pipeline study $(if $(or $(RESUME),$(STUDY)),--resume $(or $(RESUME),$(STUDY)) \
+		$(if $(PROFILE),--profile $(PROFILE)),--profile $(or $(PROFILE),laptop)) \
+		$(if $(TASKS),--tasks $(TASKS)) $(ARGS)
 
 study-report: setup
 	$(PY) -m pipeline study-report $(STUDY) $(ARGS)

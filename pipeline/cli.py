@@ -76,16 +76,19 @@ def build_parser() -> argparse.ArgumentParser:
                             "and overrides: finished cells are kept, the others continue")
     study = sub.add_parser("study", help="the comparison study of conf/study.yaml: a sweep per "
                                           "task, then figures and tables (docs/results.md)")
-    study.add_argument("--profile", default="default",
+    study.add_argument("--profile",
                        help="override profile in conf/study.yaml (default, paper, laptop, smoke; "
-                            "several joined by commas, e.g. paper,laptop)")
+                            "several joined by commas, e.g. paper,laptop; default: default, or "
+                            "a resumed study's own)")
     study.add_argument("--tasks", help="comma-separated tasks (default: the file's)")
     study.add_argument("--methods", help="comma-separated methods (default: the file's)")
     study.add_argument("--seeds", help="comma-separated seeds (default: the file's)")
     study.add_argument("--address", help="a running Ray cluster (default: $RAY_ADDRESS, else local)")
     study.add_argument("--out", help="report folder (default: docs/results)")
-    study.add_argument("--continue", dest="study_id", metavar="STUDY_ID",
-                       help="run only the tasks an earlier study lacks, into that study")
+    study.add_argument("--resume", "--continue", dest="study_id", metavar="STUDY_ID",
+                       help="continue the interrupted study runs/study/STUDY_ID with its own plan: "
+                            "finished task sweeps are kept, the interrupted one resumes "
+                            "(--tasks: tasks to add to it)")
     study.add_argument("--no-report", action="store_true", help="run the sweeps, skip the report")
     report = sub.add_parser("study-report", help="rebuild a study's figures and tables from MLflow")
     report.add_argument("study_id", help="a folder name under runs/study/, e.g. study-20261214-...")
@@ -224,8 +227,7 @@ def _export(args) -> int:
 def _study(args) -> int:
     from pathlib import Path
 
-    from pipeline.study import load_study_plan, run_study, study_dir
-    from pipeline.sweep import parse_list
+    from pipeline.study import run_study, study_dir
 
     out = Path(args.out) if args.out else None
     if args.command == "study-report":
@@ -260,15 +262,7 @@ def _study(args) -> int:
             tracker.end(status)
         return 0
     try:
-        plan = load_study_plan(
-            args.profile,
-            tasks=parse_list("--tasks", args.tasks) if args.tasks else None,
-            methods=parse_list("--methods", args.methods, METHOD_NAMES) if args.methods else None,
-            seeds=parse_list("--seeds", args.seeds, kind=int) if args.seeds else None)
-    except ConfigError as err:
-        print(f"error: {err}", file=sys.stderr)
-        return 2
-    try:
+        plan = _study_plan(args)
         run_study(plan, address=args.address, out_dir=out, study_id=args.study_id,
                   report=not args.no_report)
     except ConfigError as err:
@@ -278,6 +272,25 @@ def _study(args) -> int:
         print("study interrupted; finished sweeps are in runs/study/ and MLflow", file=sys.stderr)
         return 130
     return 0
+
+
+def _study_plan(args):
+    """The study's plan: conf/study.yaml's (--profile, --tasks, --methods, --seeds); a resumed
+    study's own, with --tasks added (run_study refuses other changes)."""
+    from pipeline.study import StudyRecord, load_study_plan
+    from pipeline.sweep import parse_list
+
+    tasks = parse_list("--tasks", args.tasks) if args.tasks else None
+    methods = parse_list("--methods", args.methods, METHOD_NAMES) if args.methods else None
+    seeds = parse_list("--seeds", args.seeds, kind=int) if args.seeds else None
+    if args.study_id is None:
+        return load_study_plan(args.profile or "default", tasks=tasks, methods=methods, seeds=seeds)
+    own = StudyRecord.load(args.study_id).plan()
+    if not (tasks or args.profile or methods or seeds):
+        return own
+    return load_study_plan(args.profile or own.profile, tasks=tasks or own.tasks,
+                           methods=methods or own.methods,
+                           seeds=seeds if seeds is not None else own.seeds)
 
 
 def _sweep(args, overrides) -> int:

@@ -246,18 +246,3 @@ def with_overrides(kind: Kind, recorded: Mapping[str, Any], given: Mapping[str, 
                     f"{', '.join(allowed) or 'none'}")
         set_dotted(data, key, value)
     return data
-
-
-def read_record(path: Path, missing: str) -> dict[str, Any]:
-    """The JSON record at `path`; ConfigError `missing` when there is none (a sweep's and a
-    study's, until they read their header through this module too)."""
-    if not path.exists():
-        raise ConfigError(missing)
-    return json.loads(path.read_text())
-
-
-def require_unchanged(what: str, recorded: Mapping[str, Any], given: Mapping[str, Any]) -> None:
-    """ConfigError unless every field of `given` equals the record's (`what` ran those)."""
-    if any(recorded[k] != v for k, v in given.items()):
-        ran = ", ".join(f"{k} {recorded[k]}" for k in given)
-        raise ConfigError(f"{what} ran {ran}: continue it with the same")

@@ -3,12 +3,12 @@
 The study's plan lives in conf/study.yaml (tasks, methods, seeds and per-task override profiles,
 validated at load). Each task runs as an ordinary `pipeline.sweep` (cells as Ray tasks, nested
 MLflow runs); the study adds one MLflow run in experiment "radium-study" that names its sweeps,
-and `pipeline.study_report` turns the sweeps' MLflow runs into figures and tables.
+and `pipeline.study_report` turns the sweeps' MLflow runs into figures and tables. A stopped
+study resumes through pipeline.resume: its parts are its tasks' sweeps, the one it was in resumed.
 """
 
 from __future__ import annotations
 
-import time
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Sequence
@@ -16,11 +16,16 @@ from typing import Any, Sequence
 import yaml
 
 from pipeline.config import CONF_DIR, METHOD_NAMES, ConfigError
-from pipeline.resume import read_record, require_unchanged
+from pipeline.resume import (RECORD_FILES, RecordHeader, find_record, parts_to_run,
+                             read_json_record, resume_command, runs_root_of, study_root,
+                             with_overrides, write_json_record)
 
 STUDY_FILE = CONF_DIR / "study.yaml"
 STUDY_EXPERIMENT = "radium-study"
 STUDY_KEYS = ("tasks", "methods", "seeds", "profiles")
+STUDY_FILE_NAME = RECORD_FILES["study"]  # runs/study/<id>/study.json: its record (pipeline.resume)
+# what a continued study may change in its plan: more tasks (its methods, seeds, profile are its own)
+STUDY_OVERRIDABLE = ("tasks",)
 
 
 @dataclass(frozen=True)
@@ -37,6 +42,12 @@ class StudyPlan:
         return {"profile": self.profile, "tasks": list(self.tasks), "methods": list(self.methods),
                 "seeds": list(self.seeds),
                 "overrides": {t: list(self.overrides.get(t, ())) for t in self.tasks}}
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> StudyPlan:
+        return cls(data["profile"], tuple(data["tasks"]), tuple(data["methods"]),
+                   tuple(int(s) for s in data["seeds"]),
+                   {t: tuple(o) for t, o in data["overrides"].items()})
 
 
 def _string_list(name: str, value: Any) -> list[str]:
@@ -102,9 +113,84 @@ def load_study_plan(profile: str = "default", tasks: Sequence[str] | None = None
 
 
 def study_dir(study_id: str) -> Path:
-    from pipeline.runtime import project_dir
+    return study_root() / study_id
 
-    return project_dir() / "runs" / "study" / study_id
+
+def _older_study_header(body: dict[str, Any]) -> RecordHeader:
+    """The header of a study.json written before headers existed: its plan, the tasks in its
+    `sweeps` done, the sweeps in its `running` begun."""
+    tasks = body["plan"]["tasks"]
+    return RecordHeader(kind="study", id=body["study_id"], task=None, plan=body["plan"],
+                        parts_total=len(tasks), parts_started=dict(body.get("running") or {})
+                        ).with_done(*(t for t in tasks if t in body["sweeps"]))
+
+
+@dataclass
+class StudyRecord:
+    """A study as resuming sees it (a pipeline.resume.ResumableJob): study.json's header (its
+    plan, finished task sweeps, the one it was in) and the rest (its sweeps, MLflow run, machine)."""
+
+    folder: Path
+    header: RecordHeader
+    body: dict[str, Any]
+
+    @classmethod
+    def load(cls, study_id: str) -> StudyRecord:
+        folder = find_record("study", study_id, runs_root_of(()))
+        header, body = read_json_record(folder / STUDY_FILE_NAME, _older_study_header)
+        body.pop("running", None)  # an older record's: its header holds it now
+        return cls(folder, header, body)
+
+    @classmethod
+    def new(cls, study_id: str, plan: StudyPlan, mlflow_run_id: str | None,
+            tracking_uri: str) -> StudyRecord:
+        header = RecordHeader(kind="study", id=study_id, task=None, plan=plan.to_dict(),
+                              parts_total=len(plan.tasks))
+        return cls(study_dir(study_id), header, {"study_id": study_id, "sweeps": {},
+                                                 "mlflow_run_id": mlflow_run_id,
+                                                 "tracking_uri": tracking_uri})
+
+    def part_names(self) -> tuple[str, ...]:
+        return tuple(self.header.plan["tasks"])
+
+    @property
+    def mlflow_run_id(self) -> str | None:
+        return self.body.get("mlflow_run_id")
+
+    def plan(self) -> StudyPlan:
+        return StudyPlan.from_dict(self.header.plan)
+
+    def continued(self, plan: StudyPlan) -> StudyRecord:
+        """This study going on with `plan`: its tasks are added after the study's own (with
+        plan's overrides); its profile, methods and seeds must be the study's (ResumeError)."""
+        own = self.header.plan
+        given = {"profile": plan.profile, "methods": list(plan.methods),
+                 "seeds": list(plan.seeds), "tasks": list(plan.tasks)}
+        merged = with_overrides("study", own, given, STUDY_OVERRIDABLE)
+        merged["tasks"] = list(dict.fromkeys([*own["tasks"], *plan.tasks]))
+        merged["overrides"] = {t: own["overrides"].get(t, list(plan.overrides.get(t, ())))
+                               for t in merged["tasks"]}
+        return StudyRecord(self.folder, self.header.with_plan(merged, len(merged["tasks"])),
+                           self.body)
+
+    def save(self) -> None:
+        """study.json, atomically: what a continued study goes on from."""
+        write_json_record(self.folder / STUDY_FILE_NAME, self.header,
+                          {**self.body, "plan": self.header.plan})  # the plan, for the report
+
+    def start_sweep(self, task: str, sweep_id: str) -> None:
+        """Name `task`'s sweep before it starts, so that a continued study resumes that sweep."""
+        self.header = self.header.with_started({task: sweep_id})
+        self.save()
+
+    def finish_sweep(self, task: str, sweep: dict[str, Any]) -> None:
+        """Record `task`'s finished sweep (its id, folder, parent MLflow run, wall time)."""
+        self.body["sweeps"][task] = sweep
+        self.body["wall_time_seconds"] = sum(s["wall_time_seconds"]
+                                             for s in self.body["sweeps"].values())
+        self.body["machine"] = machine_description()
+        self.header = self.header.with_done(task)
+        self.save()  # progress survives an interruption
 
 
 def run_study(plan: StudyPlan, address: str | None = None, report: bool = True,
@@ -113,91 +199,83 @@ def run_study(plan: StudyPlan, address: str | None = None, report: bool = True,
     study in runs/study/<id>/study.json and MLflow, then write the report. Returns the study dir.
 
     With `study_id` of an earlier study, only its missing tasks run (an interrupted study goes
-    on, or tasks are added), into the same study record and MLflow run."""
-    import json
-
+    on, its interrupted sweep resumed, or tasks are added), into the same record and MLflow run."""
     from rich.console import Console
 
-    from hardware_export.atomic import write_json
     from pipeline.config import load_config
-    from pipeline.coordinator import new_run_id
-    from pipeline.sweep import load_sweep_record, run_sweep
-    from pipeline.tracking import default_tracking_uri, make_tracker
 
     console = console or Console(stderr=True)
-    tracking = load_config(plan.tasks[0]).tracking
-    if study_id is not None:
-        folder = study_dir(study_id)
-        record = read_record(folder / "study.json",
-                             f"no study {study_id!r}: {folder / 'study.json'} does not exist")
-        old = record["plan"]
-        require_unchanged(f"study {study_id}", old, {"profile": plan.profile,
-                                                     "methods": list(plan.methods),
-                                                     "seeds": list(plan.seeds)})
-        plan = StudyPlan(plan.profile, tuple(dict.fromkeys([*old["tasks"], *plan.tasks])),
-                         plan.methods, plan.seeds, plan.overrides)
-        record["plan"] = plan.to_dict()
-        parent = make_tracker(tracking.enabled, tracking.uri, STUDY_EXPERIMENT, study_id, tags={},
-                              resume_run_id=record.get("mlflow_run_id"))
-    else:
-        study_id = f"study-{new_run_id()}"
-        folder = study_dir(study_id)
-        parent = make_tracker(tracking.enabled, tracking.uri, STUDY_EXPERIMENT, study_id,
-                              tags={"radium.study_id": study_id, "profile": plan.profile})
-        parent.log_params({"profile": plan.profile, "methods": ",".join(plan.methods),
-                           "seeds": ",".join(map(str, plan.seeds))})
-        record = {"study_id": study_id, "plan": plan.to_dict(), "sweeps": {},
-                  "mlflow_run_id": parent.run_id,
-                  "tracking_uri": tracking.uri or default_tracking_uri()}
+    record, parent = _open_study(plan, load_config(plan.tasks[0]).tracking, study_id)
     status = "FAILED"
     try:
-        for task in plan.tasks:
-            if task in record["sweeps"]:
-                continue
-            console.print(f"[bold]study {study_id}: {task}[/bold] "
-                          f"({' '.join(plan.overrides.get(task, ())) or 'conf as is'})")
-            running = record.setdefault("running", {})
-            interrupted = running.get(task)  # a sweep this study started and did not finish
-            # where the task's sweep keeps its folder (a task's overrides may move it)
-            runs_dir = load_config(task, plan.overrides.get(task, ())).output.runs_dir
-            if interrupted:
-                try:
-                    load_sweep_record(task, interrupted, runs_dir)
-                except ConfigError:  # stopped before it wrote its record: start it again
-                    interrupted = None
-            if not interrupted:
-                parent.log_params({f"overrides.{task}": " ".join(plan.overrides.get(task, ()))})
-                running[task] = f"sweep-{new_run_id()}"
-                write_json(folder / "study.json", record)  # a continued study resumes this sweep
-            result = run_sweep(task, plan.methods, plan.seeds, plan.overrides.get(task, ()),
-                               address=address, console=console,
-                               tags={"radium.study_id": study_id}, resume=interrupted,
-                               sweep_id=running[task], resume_runs_dir=runs_dir)
-            sweep_record = json.loads((result.sweep_dir / "sweep.json").read_text())
-            record["sweeps"][task] = {"sweep_id": result.sweep_id,
-                                      "sweep_dir": str(result.sweep_dir),
-                                      "mlflow_parent_run_id": result.parent_run_id,
-                                      "wall_time_seconds": sweep_record["wall_time_seconds"]}
-            running.pop(task)
-            record["wall_time_seconds"] = sum(s["wall_time_seconds"]
-                                              for s in record["sweeps"].values())
-            record["machine"] = machine_description()
-            write_json(folder / "study.json", record)  # progress survives an interruption
-            parent.log_metrics({f"wall_time_seconds/{task}":
-                                record["sweeps"][task]["wall_time_seconds"],
-                                "study/wall_time_seconds": record["wall_time_seconds"]})
+        parts = parts_to_run(record)
+        for task in parts.to_run:
+            _run_task_sweep(record, task, parts.continued.get(task), parent, address, console)
         if report:
             from pipeline.study_report import write_report
 
-            write_report(folder, out_dir=out_dir, tracker=parent, console=console)
-        parent.log_artifacts(folder)
+            write_report(record.folder, out_dir=out_dir, tracker=parent, console=console)
+        parent.log_artifacts(record.folder)
         status = "FINISHED"
-        return folder
+        return record.folder
     except KeyboardInterrupt:
         status = "KILLED"
+        console.print(f"study {record.header.id} interrupted; continue it with "
+                      f"`{resume_command('study', record.header.id)}`", highlight=False)
         raise
     finally:
         parent.end(status)
+
+
+def _open_study(plan: StudyPlan, tracking, study_id: str | None):
+    """The study's record and its MLflow run: the continued study's own, or new ones."""
+    from pipeline.coordinator import new_run_id
+    from pipeline.tracking import default_tracking_uri, make_tracker
+
+    if study_id is not None:
+        record = StudyRecord.load(study_id).continued(plan)
+        return record, make_tracker(tracking.enabled, tracking.uri, STUDY_EXPERIMENT, study_id,
+                                    tags={}, resume_run_id=record.mlflow_run_id)
+    study_id = f"study-{new_run_id()}"
+    parent = make_tracker(tracking.enabled, tracking.uri, STUDY_EXPERIMENT, study_id,
+                          tags={"radium.study_id": study_id, "profile": plan.profile})
+    parent.log_params({"profile": plan.profile, "methods": ",".join(plan.methods),
+                       "seeds": ",".join(map(str, plan.seeds))})
+    return StudyRecord.new(study_id, plan, parent.run_id,
+                           tracking.uri or default_tracking_uri()), parent
+
+
+def _run_task_sweep(record: StudyRecord, task: str, interrupted: str | None, parent, address,
+                    console) -> None:
+    """`task`'s sweep: the interrupted one resumed, else a new one, named in the record first."""
+    from pipeline.config import load_config
+    from pipeline.coordinator import new_run_id
+    from pipeline.sweep import SweepRecord, run_sweep
+
+    plan = record.plan()
+    overrides = plan.overrides.get(task, ())
+    console.print(f"[bold]study {record.header.id}: {task}[/bold] "
+                  f"({' '.join(overrides) or 'conf as is'})")
+    # where the task's sweep keeps its folder (a task's overrides may move it)
+    runs_dir = load_config(task, overrides).output.runs_dir
+    if interrupted:
+        try:
+            SweepRecord.load(task, interrupted, runs_dir)
+        except ConfigError:  # stopped before it wrote its record: start it again
+            interrupted = None
+    if not interrupted:
+        parent.log_params({f"overrides.{task}": " ".join(overrides)})
+        record.start_sweep(task, f"sweep-{new_run_id()}")
+    result = run_sweep(task, plan.methods, plan.seeds, overrides, address=address,
+                       console=console, tags={"radium.study_id": record.header.id},
+                       resume=interrupted, sweep_id=record.header.parts_started[task],
+                       resume_runs_dir=runs_dir)
+    sweep = {"sweep_id": result.sweep_id, "sweep_dir": str(result.sweep_dir),
+             "mlflow_parent_run_id": result.parent_run_id,
+             "wall_time_seconds": SweepRecord.read(result.sweep_dir).wall_time_seconds}
+    record.finish_sweep(task, sweep)
+    parent.log_metrics({f"wall_time_seconds/{task}": sweep["wall_time_seconds"],
+                        "study/wall_time_seconds": record.body["wall_time_seconds"]})
 
 
 def machine_description() -> dict[str, Any]:

@@ -444,8 +444,3 @@ def print_table(console, task: str, table: list[dict[str, Any]]) -> None:
         view.add_row(row["method"], str(row["seeds"]),
                      *(mean_pm_std(row, f"test_{k}") for k in ("failure_rate", "mean_cost", "p99_cost")))
     console.print(view)
-
-
-def load_sweep_record(task: str, sweep_id: str, runs_dir: str | None = None) -> SweepRecord:
-    """SweepRecord.load, by its older name (the study's, until it reads its own record so too)."""
-    return SweepRecord.load(task, sweep_id, runs_dir)

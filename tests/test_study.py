@@ -154,7 +154,7 @@ def test_smoke_study_end_to_end(ray_cluster, isolated_project):
     assert again == folder
     run = client.get_run(record["mlflow_run_id"])
     assert run.info.status == "FINISHED" and run.data.params["overrides.power14"]
-    with pytest.raises(ConfigError, match="continue it with the same"):
+    with pytest.raises(ConfigError, match="resume: methods cannot change when resuming a study"):
         run_study(load_study_plan("smoke", tasks=["power14"], methods=["r0"], seeds=[0, 1]),
                   report=False, study_id=record["study_id"])
 
@@ -218,13 +218,16 @@ def test_a_continued_study_resumes_its_interrupted_sweep(isolated_project, monke
         run_study(plan, report=False)
     (record_file,) = (isolated_project / "runs" / "study").glob("*/study.json")
     record = json.loads(record_file.read_text())
-    assert record["sweeps"] == {} and record["running"]["power14"] == calls[0]["sweep_id"]
+    assert record["sweeps"] == {} and record["resume"]["parts_done"] == []
+    assert record["resume"]["parts_started"] == {"power14": calls[0]["sweep_id"]}
     run_study(plan, report=False, study_id=record["study_id"])
     assert calls[1]["resume"] == calls[0]["sweep_id"]
     assert calls[1]["resume_runs_dir"] == (runs_dir or "runs")
     record = json.loads(record_file.read_text())
     assert record["sweeps"]["power14"]["sweep_id"] == calls[0]["sweep_id"]
-    assert record["running"] == {} and record["sweeps"]["power14"]["wall_time_seconds"] == 10.0
+    assert record["resume"]["parts_started"] == {} and record["resume"]["parts_done"] == ["power14"]
+    assert record["resume"]["status"] == "finished"
+    assert record["sweeps"]["power14"]["wall_time_seconds"] == 10.0
 
 
 def test_convergence_figure_reads_on_the_table_scale(tmp_path, monkeypatch):
