@@ -21,6 +21,7 @@ from radium_core import keys as chain_keys
 from radium_core.methods import Method
 from radium_core.rounds import (ChainTuning, RoundSettings, SamplerNumbers,
                                 make_parametric_population_update, sampler_numbers)
+from pipeline.config import RayConfig
 from pipeline.per_chain import run_per_chain
 from pipeline.tuning import (KernelOptions, as_numpy, cached_population_scale, fixed,
                              population_scale, task_for_kernels)
@@ -114,7 +115,7 @@ def with_jitted_cost_batch(problem):
     """
     import jax
 
-    grid = getattr(problem, "cost_grid", None)
+    grid = problem.cost_grid
     return dataclasses.replace(problem, cost_batch=jax.jit(problem.cost_batch),
                                **({} if grid is None else {"cost_grid": jax.jit(grid)}))
 
@@ -171,7 +172,7 @@ def jitted_population_update(problem, method: Method, settings: RoundSettings, p
     from envs.registry import task_names
 
     name = "repair" if population == chain_keys.REPAIR else "predict"
-    registered = getattr(problem, "name", None) in task_names() and make_task(problem.name) is problem
+    registered = problem.name in task_names() and make_task(problem.name) is problem
     scale = (cached_population_scale(problem.name, name, options.preconditioner) if registered
              else population_scale(problem, name, options.preconditioner))
     numbers = SamplerNumbers(*(np.asarray(v, np.float32)
@@ -306,7 +307,7 @@ def single_machine_advice(executor: str, startup: dict[str, float],
             f"EXECUTOR=local is the faster choice here, ray pays on a cluster (docs/cluster.md)")
 
 
-def prepare_executor(name: str, ray_config=None) -> None:
+def prepare_executor(name: str, ray_config: RayConfig | None = None) -> None:
     """Process set-up an executor needs before the driver's first JAX operation.
 
     executor=ray: connect to (or start) Ray now, because ray.init starts processes and JAX warns
@@ -315,11 +316,11 @@ def prepare_executor(name: str, ray_config=None) -> None:
     if name == "ray":
         from pipeline.ray_executor import ensure_ray
 
-        ensure_ray(getattr(ray_config, "address", None))
+        ensure_ray((ray_config or RayConfig()).address)
 
 
 def make_executor(name: str, problem, method: Method, settings: dict[str, RoundSettings],
-                  seed: int, ray_config=None,
+                  seed: int, ray_config: RayConfig | None = None,
                   options: dict[str, KernelOptions] | None = None) -> ChainExecutor:
     """The executor called `name`; `ray_config` (pipeline.config.RayConfig) is used by 'ray' only."""
     if name == "local":
@@ -327,9 +328,8 @@ def make_executor(name: str, problem, method: Method, settings: dict[str, RoundS
     if name == "ray":
         from pipeline.ray_executor import RayExecutor  # imports ray: only when asked for
 
+        ray_config = ray_config or RayConfig()
         return RayExecutor(problem, method, settings, seed, options=options,
-                           address=getattr(ray_config, "address", None),
-                           chains_per_actor=getattr(ray_config, "chains_per_actor", "auto"),
-                           max_restarts=getattr(ray_config, "max_restarts", 3),
-                           pin_cpus=getattr(ray_config, "pin_cpus", False))
+                           address=ray_config.address, chains_per_actor=ray_config.chains_per_actor,
+                           max_restarts=ray_config.max_restarts, pin_cpus=ray_config.pin_cpus)
     raise ValueError(f"executor must be one of: local, ray; got {name!r}")

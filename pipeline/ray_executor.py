@@ -322,14 +322,15 @@ class RayExecutor:
                  options: dict[str, KernelOptions] | None = None):
         from envs import make_task
         from envs.registry import task_names
+        from envs.task import Task
 
-        name = getattr(problem, "name", None)
-        if name not in task_names() or make_task(name) is not problem:
+        if not isinstance(problem, Task) or problem.name not in task_names() \
+                or make_task(problem.name) is not problem:
             raise ValueError("RayExecutor needs a registered task (envs.make_task(name)): "
                              f"actors rebuild it by name; got {problem!r}")
         chain_blocks(1, chains_per_actor, 1)  # reject a bad chains_per_actor before starting anything
         self._owns_ray = ensure_ray(address) or _started_ray
-        self._task_name, self._method, self._settings, self._seed = name, method, settings, seed
+        self._task_name, self._method, self._settings, self._seed = problem.name, method, settings, seed
         self._options = {pop: (options or {}).get(pop, KernelOptions()) for pop in POPULATIONS}
         self._chains_per_actor = chains_per_actor
         self._cache_dir = str(cache_dir) if cache_dir is not None else driver_cache_dir()
