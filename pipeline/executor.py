@@ -159,6 +159,14 @@ class PopulationUpdate:
             tuning = self.default_tuning(positions.shape[0])
         return (keys, positions, others, tau, stochastic, self.numbers, tuning, np.bool_(adapt))
 
+    def one_chain_arguments(self, seed: int, population: int, chain: int, position: np.ndarray,
+                            others: np.ndarray) -> tuple:
+        """The arguments of one chain's kernel call (chain `chain`, round 1, position (1, dim)):
+        what every executor compiles ahead of time, since each call advances one chain."""
+        keys = round_keys(seed, population, np.asarray([chain]), 1)
+        return self.arguments(keys, position, np.asarray(others, np.float32), np.float32(1.0),
+                              np.bool_(True))
+
     def __call__(self, keys, positions, others, tau, stochastic, tuning=None, adapt=False):
         return self.jitted(*self.arguments(keys, positions, others, tau, stochastic, tuning, adapt))
 
@@ -219,11 +227,8 @@ class LocalExecutor:
         others = {"repair": phis, "predict": thetas}
         jobs = {}
         for name, update in self._jitted.items():
-            positions = self._positions[name][:1]  # the shape of one kernel call: one chain
-            keys = chain_keys.chain_round_keys(self._seed, POPULATIONS[name],
-                                               np.arange(positions.shape[0]), 1)
-            jobs[name] = (update.jitted, update.arguments(keys, positions, others[name],
-                                                          np.float32(1.0), np.bool_(True)))
+            jobs[name] = (update.jitted, update.one_chain_arguments(
+                self._seed, POPULATIONS[name], 0, self._positions[name][:1], others[name]))
         futures = compile_in_background(jobs)
         self._updates = {name: future.result() for name, future in futures.items()}
 

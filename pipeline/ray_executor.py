@@ -258,15 +258,13 @@ class ChainActor:
         """Take `population`'s chains, then compile its one-chain kernel ahead of time (or load
         it from the persistent cache), without running a round."""
         from pipeline.compile import compiled
-        from pipeline.executor import round_keys
 
         self.set_positions(population, positions, state_round)
         start = time.perf_counter()
         update = self._updates[population]
-        keys = np.asarray(round_keys(self._seed, POPULATIONS[population], self._indices[:1], 1))
-        self._compiled[population] = compiled(update.jitted, *update.arguments(
-            keys, self._positions[population][:1], np.asarray(others, np.float32), np.float32(1.0),
-            np.bool_(True), update.default_tuning(1), np.bool_(False)))
+        self._compiled[population] = compiled(update.jitted, *update.one_chain_arguments(
+            self._seed, POPULATIONS[population], int(self._indices[0]),
+            self._positions[population][:1], others))
         seconds = time.perf_counter() - start
         if all(p is not None for p in self._positions.values()):
             pin_to_cpu(self._cpu)
