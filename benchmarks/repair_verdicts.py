@@ -5,7 +5,8 @@ failure rates with their intervals, the verdict, wall time and the adapted step 
     python benchmarks/repair_verdicts.py --tasks grasp_box,grasp_mug --seeds 0,1,2 \
         --profiles default,paper --out docs/results/repair_verdicts.csv
 
-Rows already in the CSV are skipped, so the same command continues an interrupted table; a
+Rows already in the CSV are skipped and a run interrupted mid-way resumes from its last checkpoint
+(an unfinished run folder with the same config), so the same command continues the table; a
 profile is a conf/study.yaml profile ("default": the task's conf as it is); `--args` adds
 overrides to every run (a budget cut, listed in the CSV's `overrides` column).
 """
@@ -15,7 +16,6 @@ from __future__ import annotations
 import argparse
 import csv
 import sys
-import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -62,7 +62,7 @@ def after_warmup(history: list[dict], key: str, warmup: int) -> float:
 def run_one(task: str, profile: str, method: str, seed: int, executor: str, extra: list[str],
             runs_dir: str) -> dict:
     from pipeline.config import load_config
-    from pipeline.coordinator import run_experiment
+    from pipeline.coordinator import resume_experiment, run_experiment
     from pipeline.study import profile_overrides
 
     overrides = [*profile_overrides(profile).get(task, ()), *extra, f"method={method}",
@@ -70,8 +70,12 @@ def run_one(task: str, profile: str, method: str, seed: int, executor: str, extr
                  "output.export_bundle=false", "output.views=false", "output.progress=false",
                  f"output.runs_dir={runs_dir}"]
     config = load_config(task, overrides)
-    start = time.perf_counter()
-    result = run_experiment(config)
+    interrupted = unfinished_run(Path(runs_dir) / task, config.to_dict())
+    if interrupted is None:
+        result = run_experiment(config)
+    else:
+        print(f"{task} {profile} {method} seed {seed}: resuming {interrupted}", flush=True)
+        result = resume_experiment(interrupted, [f"output.runs_dir={runs_dir}"], task=task)
     s = result.summary
     import pandas as pd
 
@@ -94,9 +98,23 @@ def run_one(task: str, profile: str, method: str, seed: int, executor: str, extr
         "repair_acceptance_after_warmup": after_warmup(history, "repair/acceptance_rate", warmup),
         "predict_acceptance_after_warmup": after_warmup(history, "predict/acceptance_rate", warmup),
         "warmup_rounds": warmup, "predicted_failures": s["failure_set"]["failures"],
-        "chains": config.chains, "wall_seconds": round(time.perf_counter() - start, 1),
+        "chains": config.chains, "wall_seconds": round(s["wall_time_seconds"], 1),
         "run_dir": str(result.run_dir),
     }
+
+
+def unfinished_run(task_runs: Path, plan: dict) -> str | None:
+    """The id of a run under `task_runs` that was stopped before it finished and has this config."""
+    from pipeline.checkpoint import CheckpointError, RunRecord
+
+    for run_dir in sorted(task_runs.glob("*/")):
+        try:
+            record = RunRecord.load(run_dir)
+        except CheckpointError:
+            continue
+        if record.header.status != "finished" and record.header.plan == plan:
+            return record.checkpoint.run_id
+    return None
 
 
 def main(argv=None) -> int:

@@ -1,0 +1,49 @@
+"""benchmarks/repair_verdicts.py: one row per finished run, and a run stopped mid-way resumes
+from its checkpoint instead of starting over (its row equals that of a run never stopped)."""
+
+from __future__ import annotations
+
+import csv
+import importlib.util
+from pathlib import Path
+
+from pipeline.checkpoint import RunRecord
+
+ROOT = Path(__file__).resolve().parent.parent
+TINY = "rounds=2 steps_per_round=2 chains=2 quench_rounds=1 evaluation.test_set_size=16"
+
+
+def _script():
+    spec = importlib.util.spec_from_file_location("repair_verdicts", ROOT / "benchmarks" / "repair_verdicts.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def _rows(path: Path) -> list[dict]:
+    with open(path, newline="") as f:
+        return list(csv.DictReader(f))
+
+
+def test_an_interrupted_run_resumes_and_its_row_equals_an_uninterrupted_one(isolated_project):
+    script = _script()
+    runs, out = isolated_project / "verdicts", isolated_project / "verdicts.csv"
+    argv = ["--tasks", "power14", "--seeds", "0", "--args", TINY, "--runs-dir", str(runs), "--out", str(out)]
+    assert script.main(argv) == 0
+    (first,) = _rows(out)
+    run_dir = Path(first["run_dir"])
+    # a run killed in its last round: the checkpoint of the round before, no summary, no row
+    (run_dir / "summary.json").unlink()
+    out.unlink()
+    plan = RunRecord.load(run_dir).checkpoint.config
+    assert script.unfinished_run(runs / "power14", plan) == run_dir.name
+    assert script.main(argv) == 0
+    (again,) = _rows(out)
+    assert again["run_dir"] == first["run_dir"]  # resumed, not a new run folder
+    assert len(list((runs / "power14").iterdir())) == 1
+    for field in ("initial_failure_rate", "repaired_failure_rate", "repaired_mean_cost", "verdict",
+                  "repair_step_size", "predict_step_size"):
+        assert again[field] == first[field], field
+    # a finished run is not resumed: the row is there, so nothing runs
+    assert script.main(argv) == 0 and len(_rows(out)) == 1
+    assert script.unfinished_run(runs / "power14", plan) is None
