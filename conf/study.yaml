@@ -27,15 +27,21 @@ profiles:
     drone_dynamic: [repair.step_size=0.0002, repair.preconditioner=none, repair.grad_clip=1, predict.step_size=0.01, predict.preconditioner=none, predict.grad_clip=1, repair.potential_scale=10, theta_prior.kind=task]
     grasp_box: [repair.step_size=0.001, repair.preconditioner=none, repair.grad_clip=1, predict.step_size=0.001, predict.preconditioner=none, predict.grad_clip=1, repair.potential_scale=10, theta_prior.kind=task]
     grasp_mug: [repair.step_size=0.001, repair.preconditioner=none, repair.grad_clip=1, predict.step_size=0.001, predict.preconditioner=none, predict.grad_clip=1, repair.potential_scale=10, theta_prior.kind=task]
-  # Fits a 2-core laptop in a couple of hours: power as is; search with the paper table's 50
-  # rounds (the run script's 100 are the paper budget) and fewer steps per round; formation
-  # with fewer rounds and steps; quench rounds scaled with the rounds; where a round is
-  # expensive, the test set is evaluated every 5th round (and always on the last).
+  # Fits a 2-core laptop: the six non-vision tasks in a couple of hours (power as is; search
+  # with the paper table's 50 rounds, the run script's 100 being the paper budget, and fewer
+  # steps per round; formation with fewer rounds and steps; quench rounds scaled with the
+  # rounds; where a round is expensive, the test set is evaluated every 5th round and always on
+  # the last). The camera tasks run 3 rounds of 5 steps (their confs: 10-15 rounds of 10), so
+  # their five-method comparison fits a few hours; grasp runs as its conf says.
   laptop:
     search6v10: [rounds=50, steps_per_round=25, quench_rounds=20]
     search12v20: [rounds=50, steps_per_round=10, quench_rounds=20, evaluation.test_every=5]
     formation5: [rounds=20, steps_per_round=10, quench_rounds=8, evaluation.test_every=5]
     formation10: [rounds=6, steps_per_round=5, quench_rounds=2, evaluation.test_every=3]
+    highway: [rounds=3, steps_per_round=5]
+    intersection: [rounds=3, steps_per_round=5, quench_rounds=1]
+    drone_static: [rounds=3, steps_per_round=5]
+    drone_dynamic: [rounds=3, steps_per_round=5]
   # A minute-scale smoke run of the whole pipeline (tests use it with one task).
   smoke:
     power14: [rounds=3, steps_per_round=3, quench_rounds=1, chains=4, evaluation.test_set_size=64]
