@@ -57,7 +57,9 @@ VISION_MODULES = {"test_car_bundle", "test_car_analyze", "test_car_rosbag", "tes
 # single tests as module::name (all its parameters) or module::name[parameter].
 SLOW_MODULES = {"test_robotarium_bundle",  # the Robotarium simulator runs a whole bundle
                 "test_robotarium_startup",  # the barrier certificate's QP at every start-up step
-                "test_predict"}  # three power14 runs end to end
+                "test_predict",  # three power14 runs end to end
+                "test_repair_verdicts",  # power14 runs, one stopped and resumed
+                "test_diagnostics"}  # power14 fine-tuned and perturbed
 SLOW_FIXTURES = {"small_run",  # test_experiment: power14 runs end to end
                  "made"}  # test_bundle_manifest: a search3v5 run and its export
 SLOW_TESTS = {
