@@ -286,7 +286,7 @@ def _finalize(state: RunState, rounds: RoundPipeline, keys, timing: dict[str, An
         theta0 = np.asarray(task.init_theta(keys.init_theta, config.chains))[0]  # chain 0
         views.write_run_views(state.run_dir, task, theta0, final_theta, checkpoint.phis, failure_costs)
     return RunOutcome(final_theta=final_theta, failure_costs=failure_costs, wall_time=wall,
-                      timing=timing, step_sizes=step_sizes.summary(state.tunings), git=git,
+                      timing=timing, step_sizes=step_sizes.summary(state.tunings, checkpoint.history), git=git,
                       resumed_from=resumed_from, git_resumed=git_resumed)
 
 

@@ -134,9 +134,13 @@ def print_summary(console: Console, summary: Mapping[str, Any]) -> None:
                   soft_wrap=whole)
     steps = summary.get("step_sizes") or {}
     if steps:
-        console.print("step sizes: " + "; ".join(
-            f"{name} {s['step_size']:.3g} ({'adapted to acceptance ' + format(s['target_acceptance'], 'g') if s['mode'] == 'auto' else 'fixed'}"
-            f", preconditioner {s['preconditioner']})" for name, s in steps.items()), soft_wrap=whole)
+        console.print("step sizes: " + "; ".join(f"{name} {s['step_size']:.3g} ({_step_note(s)})"
+                                                 for name, s in steps.items()), soft_wrap=whole)
+        for name, s in steps.items():
+            if off_target(s):
+                console.print(f"note: {name}'s acceptance after warm-up ({s['acceptance_after_warmup']:.2f}) "
+                              f"is far from its target {s['target_acceptance']:g}; docs/tuning.md, "
+                              "'When a repair does not help', says what that means", soft_wrap=whole)
     if summary.get("executor_advice"):
         console.print(summary["executor_advice"], soft_wrap=whole)
     console.print(f"wall time {summary['wall_time_seconds']:.1f} s · outputs {summary['run_dir']}",
@@ -145,3 +149,22 @@ def print_summary(console: Console, summary: Mapping[str, Any]) -> None:
         console.print(f"MLflow run {summary['mlflow']['run_id']} "
                       f"(experiment {summary['mlflow']['experiment']}): make mlflow-ui",
                       soft_wrap=whole)
+
+
+def _step_note(s: dict) -> str:
+    """How a population's step came about: "adapted toward acceptance 0.57, 0.55 after warm-up,
+    preconditioner block", or "fixed, acceptance 0.98, ..."."""
+    reached = s.get("acceptance_after_warmup")
+    if s["mode"] == "auto":
+        how = f"adapted toward acceptance {s['target_acceptance']:g}"
+        how += f", {reached:.2f} after warm-up" if reached is not None else ""
+    else:
+        how = "fixed" + (f", acceptance {reached:.2f}" if reached is not None else "")
+    return f"{how}, preconditioner {s['preconditioner']}"
+
+
+def off_target(s: dict, tolerance: float = 0.2) -> bool:
+    """An adapted step whose acceptance after warm-up missed its target by more than `tolerance`."""
+    reached = s.get("acceptance_after_warmup")
+    return s["mode"] == "auto" and reached is not None and abs(reached - s["target_acceptance"]) > tolerance
+

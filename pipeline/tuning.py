@@ -143,12 +143,17 @@ class StepSizes:
             return as_numpy(fixed(np.full(self.chains, pooled_step_size(tuning), np.float32)))
         return as_numpy(tuning)
 
-    def summary(self, tunings: dict[str, ChainTuning]) -> dict[str, Any]:
-        """Per population that the method moves: mode, warm-up rounds, target, the step in use now."""
+    def summary(self, tunings: dict[str, ChainTuning], history: list[dict] = ()) -> dict[str, Any]:
+        """Per population that the method moves: mode, warm-up rounds, target, the step in use
+        now, and the mean MH acceptance probability it reached in the rounds after warm-up
+        (`history`: the run's per-round figures; all rounds for a fixed step)."""
         out = {}
         for name in self.updated:
             section = self.sections[name]
             step = tunings[name].step_size
+            after = self.warmup_rounds if self.is_auto(name) else 0
+            reached = [row[f"{name}/metropolis_probability"] for row in history
+                       if row["round"] > after and f"{name}/metropolis_probability" in row]
             out[name] = {"mode": "auto" if self.is_auto(name) else "fixed",
                          "step_size": float(np.exp(np.mean(np.log(step)))),
                          "step_size_per_chain": [float(v) for v in step],
@@ -156,6 +161,7 @@ class StepSizes:
                                                else section.step_size),
                          "warmup_rounds": self.warmup_rounds if self.is_auto(name) else 0,
                          "target_acceptance": self.targets[name] if self.is_auto(name) else None,
+                         "acceptance_after_warmup": float(np.mean(reached)) if reached else None,
                          "preconditioner": section.preconditioner}
         return out
 

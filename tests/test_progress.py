@@ -45,6 +45,24 @@ def test_off_a_terminal_the_summary_lines_are_whole():
                out.getvalue().splitlines()), out.getvalue()
 
 
+def test_the_summary_says_what_acceptance_an_adapted_step_reached_and_flags_a_miss():
+    def printed(reached):
+        out = io.StringIO()
+        steps = {"repair": {"mode": "auto", "step_size": 6e-14, "target_acceptance": 0.57,
+                            "acceptance_after_warmup": reached, "preconditioner": "block"},
+                 "predict": {"mode": "fixed", "step_size": 0.01, "target_acceptance": None,
+                             "acceptance_after_warmup": 0.9, "preconditioner": "none"}}
+        print_summary(Console(file=out, width=300), {**_summary("/runs/x"), "step_sizes": steps})
+        return out.getvalue()
+
+    missed = printed(0.23)
+    assert ("repair 6e-14 (adapted toward acceptance 0.57, 0.23 after warm-up, preconditioner block)"
+            in missed)
+    assert "predict 0.01 (fixed, acceptance 0.90, preconditioner none)" in missed
+    assert "note: repair's acceptance after warm-up (0.23) is far from its target 0.57" in missed
+    assert "note:" not in printed(0.50)  # within 0.2 of the target
+
+
 def test_off_a_terminal_the_start_up_is_one_plain_line():
     out = io.StringIO()
     with startup_display(terminal_console(out), "power57/r1"):

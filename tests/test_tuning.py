@@ -84,6 +84,12 @@ def test_step_sizes_adapt_in_warm_up_then_pool_and_freeze():
     summary = steps.summary({"repair": frozen, "predict": steps.initial("predict")})
     assert summary["repair"]["mode"] == "auto" and summary["predict"]["mode"] == "fixed"
     assert summary["repair"]["target_acceptance"] == 0.57 and summary["repair"]["warmup_rounds"] == 3
+    assert summary["repair"]["acceptance_after_warmup"] is None  # no rounds given
+    history = [{"round": r, "repair/metropolis_probability": p, "predict/metropolis_probability": 0.9}
+               for r, p in enumerate([0.1, 0.2, 0.3, 0.5, 0.7], start=1)]
+    summary = steps.summary({"repair": frozen, "predict": steps.initial("predict")}, history)
+    assert summary["repair"]["acceptance_after_warmup"] == pytest.approx(0.6)  # rounds 4 and 5
+    assert summary["predict"]["acceptance_after_warmup"] == pytest.approx(0.9)  # fixed: every round
 
 
 def test_random_walk_targets_0_23_and_predict_reports_only_its_population():
