@@ -40,6 +40,13 @@ def read_rows(path: Path) -> list[dict]:
         return list(csv.DictReader(f))
 
 
+def add_row(path: Path, row: dict) -> None:
+    """Add `row` to the CSV as it is on disk now (another table's runs may have added rows since
+    this one started), replacing a row with the same key."""
+    rows = [r for r in read_rows(path) if row_key(r) != row_key(row)]
+    write_rows(path, [*rows, row])
+
+
 def write_rows(path: Path, rows: list[dict]) -> None:
     """Rewrite the whole CSV through a temporary sibling, so a kill never leaves half a row."""
     from hardware_export.atomic import atomic_path
@@ -132,19 +139,16 @@ def main(argv=None) -> int:
 
     configure_jax()
     out = Path(args.out)
-    rows = read_rows(out)
-    done = {row_key(r) for r in rows}
     extra = args.args.split()
     for task in args.tasks.split(","):
         for profile in args.profiles.split(","):
             for method in args.methods.split(","):
                 for seed in (int(s) for s in args.seeds.split(",")):
                     key = (task, profile, method, str(seed), " ".join(extra))
-                    if key in done:
+                    if key in {row_key(r) for r in read_rows(out)}:
                         continue
                     row = run_one(task, profile, method, seed, args.executor, extra, args.runs_dir)
-                    rows.append({k: row[k] for k in FIELDS})
-                    write_rows(out, rows)
+                    add_row(out, {k: row[k] for k in FIELDS})
                     print(f"{task} {profile} {method} seed {seed}: "
                           f"{100 * row['initial_failure_rate']:.1f}% -> "
                           f"{100 * row['repaired_failure_rate']:.1f}% {row['verdict']} "

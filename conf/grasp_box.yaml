@@ -9,6 +9,8 @@ tempering_alpha: 40.0
 repair:
   potential_scale: 266247.0
 predict:
-  potential_scale: 10.0
+  # L x (median gap J* - J of theta0 on prior draws that do not fail) about 10, as on the other
+  # tasks: the gap is about 1e-3 here, and the research code's 10 found no failure in 5 rounds
+  potential_scale: 10000.0
 l2c:
   perturbation_stddev: 0.05

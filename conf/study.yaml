@@ -25,8 +25,8 @@ profiles:
     intersection: [repair.step_size=1e-06, repair.preconditioner=none, repair.grad_clip=1, predict.step_size=0.01, predict.preconditioner=none, predict.grad_clip=1, theta_prior.kind=task]
     drone_static: [repair.step_size=0.0002, repair.preconditioner=none, repair.grad_clip=1, predict.step_size=0.01, predict.preconditioner=none, predict.grad_clip=1, repair.potential_scale=10, theta_prior.kind=task]
     drone_dynamic: [repair.step_size=0.0002, repair.preconditioner=none, repair.grad_clip=1, predict.step_size=0.01, predict.preconditioner=none, predict.grad_clip=1, repair.potential_scale=10, theta_prior.kind=task]
-    grasp_box: [repair.step_size=0.001, repair.preconditioner=none, repair.grad_clip=1, predict.step_size=0.001, predict.preconditioner=none, predict.grad_clip=1, repair.potential_scale=10, theta_prior.kind=task]
-    grasp_mug: [repair.step_size=0.001, repair.preconditioner=none, repair.grad_clip=1, predict.step_size=0.001, predict.preconditioner=none, predict.grad_clip=1, repair.potential_scale=10, theta_prior.kind=task]
+    grasp_box: [repair.step_size=0.001, repair.preconditioner=none, repair.grad_clip=1, predict.step_size=0.001, predict.preconditioner=none, predict.grad_clip=1, repair.potential_scale=10, predict.potential_scale=10, theta_prior.kind=task]
+    grasp_mug: [repair.step_size=0.001, repair.preconditioner=none, repair.grad_clip=1, predict.step_size=0.001, predict.preconditioner=none, predict.grad_clip=1, repair.potential_scale=10, predict.potential_scale=10, theta_prior.kind=task]
   # Fits a 2-core laptop: the six non-vision tasks in a couple of hours (power as is; search
   # with the paper table's 50 rounds, the run script's 100 being the paper budget, and fewer
   # steps per round; formation with fewer rounds and steps; quench rounds scaled with the
