@@ -9,6 +9,11 @@ Rows already in the CSV are skipped and a run interrupted mid-way resumes from i
 (an unfinished run folder with the same config), so the same command continues the table; a
 profile is a conf/study.yaml profile ("default": the task's conf as it is); `--args` adds
 overrides to every run (a budget cut, listed in the CSV's `overrides` column).
+
+    python benchmarks/repair_verdicts.py --report docs/results/repair_verdicts.csv
+
+prints the table of the runs without overrides: per task and seed, theta0's failure rate, the
+repair at the default settings (its wall time and adapted step sizes) and, beside it, at `paper`.
 """
 
 from __future__ import annotations
@@ -124,9 +129,36 @@ def unfinished_run(task_runs: Path, plan: dict) -> str | None:
     return None
 
 
+def percent_ci(row: dict, which: str) -> str:
+    """'14.5 % [12.4, 16.8]' from a row's `<which>_failure_rate` and its interval."""
+    rate, low, high = (100 * float(row[f"{which}_{k}"]) for k in ("failure_rate", "ci_low", "ci_high"))
+    return f"{rate:.1f} % [{low:.1f}, {high:.1f}]"
+
+
+def report(rows: list[dict]) -> str:
+    """Markdown table of the runs without overrides, one line per task and seed, with the
+    default profile's repair beside the paper profile's (a dash where that run is missing)."""
+    plain = {(r["task"], r["seed"], r["profile"]): r for r in rows if r["overrides"] == "" and r["method"] == "r1"}
+    lines = ["| task | seed | theta0 | default: repaired | verdict | wall s | repair step | predict step "
+             "| paper: repaired | verdict |", "|" + " --- |" * 10]
+    for task, seed in sorted({(t, s) for t, s, _ in plain}, key=lambda k: (k[0], int(k[1]))):
+        default, paper = plain.get((task, seed, "default")), plain.get((task, seed, "paper"))
+        first = default or paper
+        cells = [task, seed, percent_ci(first, "initial")]
+        if default:
+            cells += [percent_ci(default, "repaired"), default["verdict"], f"{float(default['wall_seconds']):.0f}",
+                      f"{float(default['repair_step_size']):.2g}", f"{float(default['predict_step_size']):.2g}"]
+        else:
+            cells += ["-"] * 5
+        cells += [percent_ci(paper, "repaired"), paper["verdict"]] if paper else ["-", "-"]
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--tasks", required=True, help="comma-separated tasks")
+    parser.add_argument("--report", metavar="CSV", help="print the table of this CSV and run nothing")
+    parser.add_argument("--tasks", help="comma-separated tasks")
     parser.add_argument("--profiles", default="default", help="comma-separated profiles (default, paper)")
     parser.add_argument("--methods", default="r1")
     parser.add_argument("--seeds", default="0")
@@ -135,6 +167,11 @@ def main(argv=None) -> int:
     parser.add_argument("--runs-dir", default=str(ROOT / "runs" / "repair_verdicts"))
     parser.add_argument("--out", default=str(ROOT / "bench-results" / "repair_verdicts.csv"))
     args = parser.parse_args(argv)
+    if args.report:
+        print(report(read_rows(Path(args.report))))
+        return 0
+    if not args.tasks:
+        parser.error("--tasks is required (or --report CSV)")
     from pipeline.runtime import configure_jax
 
     configure_jax()

@@ -47,3 +47,22 @@ def test_an_interrupted_run_resumes_and_its_row_equals_an_uninterrupted_one(isol
     # a finished run is not resumed: the row is there, so nothing runs
     assert script.main(argv) == 0 and len(_rows(out)) == 1
     assert script.unfinished_run(runs / "power14", plan) is None
+
+
+def test_the_report_puts_the_paper_profile_beside_the_default_and_leaves_out_overridden_rows():
+    script = _script()
+
+    def row(profile, seed, repaired, verdict, overrides=""):
+        return {"task": "power14", "profile": profile, "method": "r1", "seed": str(seed), "overrides": overrides,
+                "initial_failure_rate": "1.0", "initial_ci_low": "0.996", "initial_ci_high": "1.0",
+                "repaired_failure_rate": str(repaired), "repaired_ci_low": str(repaired / 2),
+                "repaired_ci_high": str(repaired * 2), "verdict": verdict, "wall_seconds": "53.3",
+                "repair_step_size": "0.000544", "predict_step_size": "0.48"}
+
+    table = script.report([row("default", 0, 0.012, "better"), row("paper", 0, 0.029, "better"),
+                           row("default", 1, 0.01, "better"), row("default", 0, 0.5, "unclear", "chains=2")])
+    lines = table.splitlines()
+    assert len(lines) == 4  # header, rule, seeds 0 and 1; the overridden row is not in the table
+    assert lines[2] == ("| power14 | 0 | 100.0 % [99.6, 100.0] | 1.2 % [0.6, 2.4] | better | 53 | 0.00054 | 0.48 "
+                        "| 2.9 % [1.5, 5.8] | better |")
+    assert lines[3].endswith("| - | - |")
