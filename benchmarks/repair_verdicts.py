@@ -1,6 +1,7 @@
 """Does repair work out of the box? Runs `make experiment` for tasks x profiles x seeds, one after
 another, and keeps one row per finished run in a CSV (theta0's and the repaired policy's test
-failure rates with their intervals, the verdict, wall time and the adapted step sizes).
+failure rates with their intervals, the verdict, wall time, the adapted step sizes and how far
+the repaired policy moved from a trained theta0).
 
     python benchmarks/repair_verdicts.py --tasks grasp_box,grasp_mug --seeds 0,1,2 \
         --profiles default,paper --out docs/results/repair_verdicts.csv
@@ -31,7 +32,7 @@ FIELDS = ("task", "profile", "method", "seed", "executor", "overrides", "initial
           "repaired_ci_high", "verdict", "initial_mean_cost", "repaired_mean_cost",
           "repair_step_size", "predict_step_size", "repair_acceptance_after_warmup",
           "predict_acceptance_after_warmup", "warmup_rounds", "predicted_failures", "chains",
-          "wall_seconds", "run_dir")
+          "wall_seconds", "run_dir", "repaired_distance")
 
 
 def row_key(row) -> tuple:
@@ -112,6 +113,7 @@ def run_one(task: str, profile: str, method: str, seed: int, executor: str, extr
         "warmup_rounds": warmup, "predicted_failures": s["failure_set"]["failures"],
         "chains": config.chains, "wall_seconds": round(s["wall_time_seconds"], 1),
         "run_dir": str(result.run_dir),
+        "repaired_distance": (s.get("policy_distance") or {}).get("relative_to_theta0", ""),
     }
 
 
@@ -140,16 +142,17 @@ def report(rows: list[dict]) -> str:
     default profile's repair beside the paper profile's (a dash where that run is missing)."""
     plain = {(r["task"], r["seed"], r["profile"]): r for r in rows if r["overrides"] == "" and r["method"] == "r1"}
     lines = ["| task | seed | theta0 | default: repaired | verdict | wall s | repair step | predict step "
-             "| paper: repaired | verdict |", "|" + " --- |" * 10]
+             "| moved | paper: repaired | verdict |", "|" + " --- |" * 11]
     for task, seed in sorted({(t, s) for t, s, _ in plain}, key=lambda k: (k[0], int(k[1]))):
         default, paper = plain.get((task, seed, "default")), plain.get((task, seed, "paper"))
         first = default or paper
         cells = [task, seed, percent_ci(first, "initial")]
         if default:
             cells += [percent_ci(default, "repaired"), default["verdict"], f"{float(default['wall_seconds']):.0f}",
-                      f"{float(default['repair_step_size']):.2g}", f"{float(default['predict_step_size']):.2g}"]
+                      f"{float(default['repair_step_size']):.2g}", f"{float(default['predict_step_size']):.2g}",
+                      f"{100 * float(default['repaired_distance']):.1f} %" if default.get("repaired_distance") else "-"]
         else:
-            cells += ["-"] * 5
+            cells += ["-"] * 6
         cells += [percent_ci(paper, "repaired"), paper["verdict"]] if paper else ["-", "-"]
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines)

@@ -31,6 +31,23 @@ FAILURE_SET_MEANING = (
     "policy, which can still fail on rare test environments.")
 
 
+# What summary.json's policy_distance is, for a user choosing theta_prior.relative_scale.
+POLICY_DISTANCE_MEANING = (
+    "relative_to_theta0: ||theta - theta0|| / ||theta0|| of the repaired policy, theta0 the trained "
+    "policy the repair starts near. A draw from the default Gaussian prior alone is "
+    "theta_prior.relative_scale away in this measure, so a repair that ends well inside it was held "
+    "by the prior and the data, one near or beyond it may want a smaller relative_scale.")
+
+
+def policy_distance(task, final_theta: np.ndarray) -> dict[str, Any] | None:
+    """How far the repaired policy moved from the trained one; None for a task without one."""
+    if task.theta_center is None:
+        return None
+    center = np.asarray(task.theta_center, np.float64)
+    moved = np.linalg.norm(np.asarray(final_theta, np.float64) - center) / np.linalg.norm(center)
+    return {"relative_to_theta0": float(moved), "meaning": POLICY_DISTANCE_MEANING}
+
+
 def _mean_pairwise_distance(x: np.ndarray) -> float:
     if x.shape[0] < 2:
         return 0.0
@@ -65,6 +82,7 @@ def write_run_outputs(state: RunState, outcome: RunOutcome, tracker: Tracker) ->
         "wall_time_seconds": outcome.wall_time, "run_dir": str(run_dir),
         "resumed_from_round": outcome.resumed_from, "timing": outcome.timing,
         "initial": initial, "repaired": repaired, "final_policy_chain": best_chain,
+        "policy_distance": policy_distance(task, outcome.final_theta),
         "repair_verdict": (repair_verdict(initial, repaired) if method.repair else
                            {"verdict": "not_run", "initial_failure_rate": initial["failure_rate"],
                             "repaired_failure_rate": initial["failure_rate"],

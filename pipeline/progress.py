@@ -126,6 +126,13 @@ def print_summary(console: Console, summary: Mapping[str, Any]) -> None:
         console.print(f"repair: {verdict['verdict']} (95% intervals of the test failure rate "
                       f"{'disjoint' if verdict['verdict'] == 'better' else 'overlap'})",
                       soft_wrap=whole)
+    moved = summary.get("policy_distance")
+    if moved and verdict and verdict["verdict"] != "not_run":
+        prior = summary["config"]["theta_prior"]
+        held = (f"; a draw from the Gaussian prior is {_pct(prior['relative_scale'])} away"
+                if prior["kind"] in ("auto", "gaussian") else "")
+        console.print(f"policy moved {_pct(moved['relative_to_theta0'])} of ||theta0|| from the trained "
+                      f"policy{held}", soft_wrap=whole)
     fs = summary["failure_set"]
     console.print(f"failure search: {fs['failures']} of the {fs['size']} environments sampled to "
                   f"break the final policy make it fail (J > J* = {summary['failure_level']}); "

@@ -63,6 +63,30 @@ def test_the_summary_says_what_acceptance_an_adapted_step_reached_and_flags_a_mi
     assert "note:" not in printed(0.50)  # within 0.2 of the target
 
 
+def test_the_summary_says_how_far_the_repair_moved_a_trained_policy_against_the_prior():
+    from types import SimpleNamespace
+
+    import numpy as np
+
+    from pipeline.outputs import policy_distance
+
+    theta0 = np.array([3.0, 4.0])  # ||theta0|| = 5
+    moved = policy_distance(SimpleNamespace(theta_center=theta0), np.array([3.0, 4.2]))
+    assert abs(moved["relative_to_theta0"] - 0.04) < 1e-9
+    assert policy_distance(SimpleNamespace(theta_center=None), theta0) is None  # power, search, ...
+
+    def printed(kind):
+        out = io.StringIO()
+        summary = {**_summary("/runs/x"), "policy_distance": moved,
+                   "config": {"theta_prior": {"kind": kind, "relative_scale": 0.05}}}
+        print_summary(Console(file=out, width=300), summary)
+        return out.getvalue()
+
+    assert ("policy moved 4.0% of ||theta0|| from the trained policy; a draw from the Gaussian prior "
+            "is 5.0% away") in printed("auto")
+    assert "policy moved 4.0% of ||theta0|| from the trained policy\n" in printed("task")
+
+
 def test_off_a_terminal_the_start_up_is_one_plain_line():
     out = io.StringIO()
     with startup_display(terminal_console(out), "power57/r1"):

@@ -60,9 +60,9 @@ def test_the_report_puts_the_paper_profile_beside_the_default_and_leaves_out_ove
                 "repair_step_size": "0.000544", "predict_step_size": "0.48"}
 
     table = script.report([row("default", 0, 0.012, "better"), row("paper", 0, 0.029, "better"),
-                           row("default", 1, 0.01, "better"), row("default", 0, 0.5, "unclear", "chains=2")])
+                           {**row("default", 1, 0.01, "better"), "repaired_distance": "0.042"}, row("default", 0, 0.5, "unclear", "chains=2")])
     lines = table.splitlines()
     assert len(lines) == 4  # header, rule, seeds 0 and 1; the overridden row is not in the table
     assert lines[2] == ("| power14 | 0 | 100.0 % [99.6, 100.0] | 1.2 % [0.6, 2.4] | better | 53 | 0.00054 | 0.48 "
-                        "| 2.9 % [1.5, 5.8] | better |")
-    assert lines[3].endswith("| - | - |")
+                        "| - | 2.9 % [1.5, 5.8] | better |")
+    assert lines[3].endswith("| 0.48 | 4.2 % | - | - |")
