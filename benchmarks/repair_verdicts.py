@@ -14,7 +14,8 @@ overrides to every run (a budget cut, listed in the CSV's `overrides` column).
     python benchmarks/repair_verdicts.py --report docs/results/repair_verdicts.csv
 
 prints the table of the runs without overrides: per task and seed, theta0's failure rate, the
-repair at the default settings (its wall time and adapted step sizes) and, beside it, at `paper`.
+repair at the default settings (its wall time and adapted step sizes) and, beside it, at `paper`;
+with `--into docs/tuning.md` it replaces the table between that page's `verdicts` markers instead.
 """
 
 from __future__ import annotations
@@ -158,9 +159,22 @@ def report(rows: list[dict]) -> str:
     return "\n".join(lines)
 
 
+BEGIN, END = "<!-- verdicts:begin -->", "<!-- verdicts:end -->"
+
+
+def put_table(page: Path, table: str) -> None:
+    """Replace what lies between the BEGIN and END markers of `page` with `table`."""
+    text = page.read_text()
+    if text.count(BEGIN) != 1 or text.count(END) != 1 or text.index(BEGIN) > text.index(END):
+        raise SystemExit(f"error: {page} must hold one {BEGIN} line followed by one {END} line")
+    head, rest = text.split(BEGIN)
+    page.write_text(f"{head}{BEGIN}\n{table}\n{END}{rest.split(END, 1)[1]}")
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--report", metavar="CSV", help="print the table of this CSV and run nothing")
+    parser.add_argument("--into", metavar="PAGE", help="with --report: write the table between PAGE's verdicts markers")
     parser.add_argument("--tasks", help="comma-separated tasks")
     parser.add_argument("--profiles", default="default", help="comma-separated profiles (default, paper)")
     parser.add_argument("--methods", default="r1")
@@ -170,8 +184,14 @@ def main(argv=None) -> int:
     parser.add_argument("--runs-dir", default=str(ROOT / "runs" / "repair_verdicts"))
     parser.add_argument("--out", default=str(ROOT / "bench-results" / "repair_verdicts.csv"))
     args = parser.parse_args(argv)
+    if args.into and not args.report:
+        parser.error("--into needs --report CSV")
     if args.report:
-        print(report(read_rows(Path(args.report))))
+        table = report(read_rows(Path(args.report)))
+        if args.into:
+            put_table(Path(args.into), table)
+        else:
+            print(table)
         return 0
     if not args.tasks:
         parser.error("--tasks is required (or --report CSV)")

@@ -7,6 +7,8 @@ import csv
 import importlib.util
 from pathlib import Path
 
+import pytest
+
 from pipeline.checkpoint import RunRecord
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -66,3 +68,15 @@ def test_the_report_puts_the_paper_profile_beside_the_default_and_leaves_out_ove
     assert lines[2] == ("| power14 | 0 | 100.0 % [99.6, 100.0] | 1.2 % [0.6, 2.4] | better | 53 | 0.00054 | 0.48 "
                         "| - | 2.9 % [1.5, 5.8] | better |")
     assert lines[3].endswith("| 0.48 | 4.2 % | - | - |")
+
+
+def test_into_replaces_only_the_table_between_the_markers(tmp_path):
+    script = _script()
+    page = tmp_path / "page.md"
+    page.write_text(f"before\n{script.BEGIN}\nold table\n{script.END}\nafter\n")
+    script.put_table(page, "| new |")
+    assert page.read_text() == f"before\n{script.BEGIN}\n| new |\n{script.END}\nafter\n"
+    page.write_text("no markers\n")
+    with pytest.raises(SystemExit, match="verdicts:begin"):
+        script.put_table(page, "| new |")
+    assert page.read_text() == "no markers\n"
