@@ -85,6 +85,7 @@ def collect_cells(study: dict, client) -> list[dict[str, Any]]:
             rows.append({
                 "task": task, "method": run.data.tags["method"], "seed": int(run.data.tags["seed"]),
                 "mlflow_run_id": run.info.run_id,
+                "test_set_size": int(run.data.params["evaluation.test_set_size"]),
                 **{k: run.data.metrics[v] for k, v in FINAL_METRICS.items()},
                 **{f"initial_{k}": run.data.metrics[v] for k, v in INITIAL_METRICS.items()
                    if v in run.data.metrics},
@@ -192,11 +193,19 @@ def paired_differences(cells: list[dict], task: str, left: str, right: str) -> l
     return [float(a[s] - b[s]) for s in sorted(set(a) & set(b))]
 
 
+def test_noise(left: float, right: float, test_set_size: int, seeds: int) -> float:
+    """Half-width of a 95 % interval of a difference of two mean failure rates, each averaged over
+    `seeds` test sets of `test_set_size` samples: a smaller difference is a tie."""
+    variance = (left * (1 - left) + right * (1 - right)) / (test_set_size * seeds)
+    return float(1.96 * np.sqrt(variance))
+
+
 def vision_orderings(cells: list[dict]) -> list[dict]:
     """The paper's vision claims per task, each with the paired per-seed differences:
     V1 R1 and R0 fail less than theta0; V2 R1 has the lowest failure rate of the five methods;
     V3 GD_a is no better than L2C; V4 R1 fails less than theta0 (highway, intersection,
-    drone_static). holds / fails / tie from the mean over seeds."""
+    drone_static). A claim holds or fails on the means over seeds, and is a tie where the two
+    means differ by less than the test sets' sampling noise (`test_noise`)."""
     out = []
     for task in dict.fromkeys(c["task"] for c in cells if c["task"] in VISION_TASKS):
         mine = [c for c in cells if c["task"] == task]
@@ -205,27 +214,28 @@ def vision_orderings(cells: list[dict]) -> list[dict]:
         initial = [c["initial_failure_rate"] for c in mine if "initial_failure_rate" in c]
         if initial:
             mean[THETA0] = float(np.mean(initial))
+        test_set_size = min(c["test_set_size"] for c in mine)
 
-        def claim(name, left, right, holds, tie):
+        def claim(name, left, right, left_lower=True):
+            """The claim that `left` fails less than `right` (more, with left_lower=False)."""
             diffs = paired_differences(cells, task, left, right)
+            noise = test_noise(mean[left], mean[right], test_set_size, max(len(diffs), 1))
+            gap = (mean[right] - mean[left]) * (1 if left_lower else -1)
             out.append({"task": task, "claim": name, "left": mean[left], "right": mean[right],
-                        "verdict": "tie" if tie else "holds" if holds else "fails",
-                        "paired_differences": " ".join(f"{d:+.3f}" for d in diffs)})
+                        "verdict": "tie" if abs(gap) <= noise else "holds" if gap > 0 else "fails",
+                        "noise": noise, "paired_differences": " ".join(f"{d:+.3f}" for d in diffs)})
 
         for m in ("r1", "r0"):
             if m in mean and THETA0 in mean:
-                claim(f"V1: {METHOD_LABELS[m]} < theta0", m, THETA0, mean[m] < mean[THETA0],
-                      mean[m] == mean[THETA0])
+                claim(f"V1: {METHOD_LABELS[m]} < theta0", m, THETA0)
         others = [m for m in METHOD_ORDER if m in mean and m != "r1"]
         if "r1" in mean and others:
             best_other = min(others, key=lambda m: mean[m])
-            claim(f"V2: R1 best (vs {METHOD_LABELS[best_other]})", "r1", best_other,
-                  mean["r1"] < mean[best_other], mean["r1"] == mean[best_other])
+            claim(f"V2: R1 best (vs {METHOD_LABELS[best_other]})", "r1", best_other)
         if "gd_a" in mean and "l2c" in mean:
-            claim("V3: GD_a no better than L2C", "gd_a", "l2c", mean["gd_a"] > mean["l2c"],
-                  mean["gd_a"] == mean["l2c"])
+            claim("V3: GD_a no better than L2C", "gd_a", "l2c", left_lower=False)
         if task in V4_TASKS and "r1" in mean and THETA0 in mean:
-            claim("V4: R1 < theta0", "r1", THETA0, mean["r1"] < mean[THETA0], mean["r1"] == mean[THETA0])
+            claim("V4: R1 < theta0", "r1", THETA0)
     return out
 
 
@@ -386,10 +396,13 @@ def render_markdown(study: dict, table, claims, runtimes, out_dir: Path, vision_
         lines += [
             "## The paper's vision orderings (mean test failure rate, paired per-seed differences)",
             "",
-            "| task | claim | left | right | verdict | left − right per seed |",
-            "|---|---|---|---|---|---|",
-            *[f"| {c['task']} | {c['claim']} | {c['left']:.3f} | {c['right']:.3f} | {c['verdict']} "
-              f"| {c['paired_differences']} |" for c in vision_claims],
+            "A claim whose two means differ by less than `noise` (the half-width of a 95 % interval of "
+            "their difference over the seeds' test sets) is a tie.",
+            "",
+            "| task | claim | left | right | noise | verdict | left − right per seed |",
+            "|---|---|---|---|---|---|---|",
+            *[f"| {c['task']} | {c['claim']} | {c['left']:.3f} | {c['right']:.3f} | {c['noise']:.3f} "
+              f"| {c['verdict']} | {c['paired_differences']} |" for c in vision_claims],
             "",
         ]
     if runtimes:

@@ -255,7 +255,8 @@ def test_vision_orderings_pair_seeds_and_name_the_verdict():
 
     def cell(method, seed, rate, initial):
         return {"task": "highway", "method": method, "seed": seed, "failure_rate": rate,
-                "initial_failure_rate": initial, "initial_mean_cost": 1.0, "initial_p99_cost": 2.0}
+                "initial_failure_rate": initial, "initial_mean_cost": 1.0, "initial_p99_cost": 2.0,
+                "test_set_size": 1000}
 
     rates = {"r1": (0.10, 0.20), "r0": (0.40, 0.50), "gd_a": (0.30, 0.30), "gd_r": (0.25, 0.25),
              "l2c": (0.30, 0.30)}
@@ -270,3 +271,26 @@ def test_vision_orderings_pair_seeds_and_name_the_verdict():
     row = theta0_row("highway", cells)
     assert row["failure_rate_mean"] == pytest.approx(0.35) and row["seeds"] == 2
     assert vision_orderings([dict(c, task="power14") for c in cells]) == []  # not a vision task
+
+
+def test_a_vision_claim_inside_the_test_sets_noise_is_a_tie():
+    from pipeline.study_report import test_noise, vision_orderings
+
+    # two seeds of 1000 test samples at about 18 %: a 95 % interval of the difference is +-0.024
+    assert test_noise(0.18, 0.18, 1000, 2) == pytest.approx(1.96 * np.sqrt(2 * 0.18 * 0.82 / 2000))
+
+    def cell(method, seed, rate, size=1000):
+        return {"task": "grasp_mug", "method": method, "seed": seed, "failure_rate": rate,
+                "initial_failure_rate": 0.18, "test_set_size": size}
+
+    close = [cell("r1", s, 0.175) for s in (0, 1)]  # 0.005 below theta0
+    assert [(c["claim"], c["verdict"]) for c in vision_orderings(close)] == [("V1: R1 < theta0", "tie")]
+    far = [cell("r1", s, 0.10) for s in (0, 1)] + [cell("gd_a", s, 0.30) for s in (0, 1)] \
+        + [cell("l2c", s, 0.31) for s in (0, 1)]
+    claims = {c["claim"]: c["verdict"] for c in vision_orderings(far)}
+    assert claims["V1: R1 < theta0"] == "holds"
+    assert claims["V3: GD_a no better than L2C"] == "tie"  # 0.01 apart
+    worse = [dict(c, failure_rate=0.25) if c["method"] == "gd_a" else c for c in far]
+    assert {c["claim"]: c["verdict"] for c in vision_orderings(worse)}["V3: GD_a no better than L2C"] == "fails"
+    # the same 0.005 gap on test sets of 100000 samples is no longer noise
+    assert vision_orderings([cell("r1", s, 0.175, 100_000) for s in (0, 1)])[0]["verdict"] == "holds"
