@@ -1,5 +1,5 @@
 """A chain's result does not depend on where it runs: local, ray auto and one chain per actor agree
-bit for bit, with adapted step sizes, on power14 and on two camera tasks (every executor calls the
+bit for bit, with adapted step sizes, on power14 and, with RADIUM_TEST_HEAVY=1, on two camera tasks (every executor calls the
 same one-chain kernel: pipeline.per_chain).
 
 highway's runs are CLI processes with XLA's default optimisation (the suite's fast-compile flags
@@ -60,13 +60,14 @@ def _runs(task: str, project: Path) -> dict:
             for name, layout in LAYOUTS.items()}
 
 
-# highway's three runs take about 8 minutes on 2 cores (two compiles of its kernels and Ray
-# start-ups): too long for `make test`'s 15; RADIUM_TEST_HEAVY=1 runs it
+# the camera tasks' three runs compile their networks' kernels in every actor: minutes on 2
+# cores, too long for `make test`'s 15; RADIUM_TEST_HEAVY=1 runs them
 HEAVY = pytest.mark.skipif(os.environ.get("RADIUM_TEST_HEAVY") != "1",
-                           reason="highway's placement check takes minutes: RADIUM_TEST_HEAVY=1 runs it")
+                           reason="a camera task's placement check takes minutes: RADIUM_TEST_HEAVY=1 runs it")
 
 
-@pytest.mark.parametrize("task", ["power14", "grasp_box", pytest.param("highway", marks=HEAVY)])
+@pytest.mark.parametrize("task", ["power14", pytest.param("grasp_box", marks=HEAVY),
+                                  pytest.param("highway", marks=HEAVY)])
 def test_local_and_ray_layouts_give_identical_runs(ray_cluster, tmp_path, monkeypatch, task):
     monkeypatch.setenv("RADIUM_PROJECT_DIR", str(tmp_path))
     start = time.perf_counter()
