@@ -1,6 +1,6 @@
 """A chain's result does not depend on where it runs: local, ray auto and one chain per actor agree
-bit for bit, with adapted step sizes, on power14 and, with RADIUM_TEST_HEAVY=1, on two camera tasks (every executor calls the
-same one-chain kernel: pipeline.per_chain).
+bit for bit, with adapted step sizes, on power14 and, with RADIUM_TEST_HEAVY=1, on two camera
+tasks (every executor calls the same one-chain kernel: pipeline.per_chain).
 
 highway's runs are CLI processes with XLA's default optimisation (the suite's fast-compile flags
 make its rollouts several times slower to run): the local one with the chain actors' XLA flags,
