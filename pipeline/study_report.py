@@ -193,7 +193,7 @@ def paired_differences(cells: list[dict], task: str, left: str, right: str) -> l
     return [float(a[s] - b[s]) for s in sorted(set(a) & set(b))]
 
 
-def test_noise(left: float, right: float, test_set_size: int, seeds: int) -> float:
+def sampling_noise(left: float, right: float, test_set_size: int, seeds: int) -> float:
     """Half-width of a 95 % interval of a difference of two mean failure rates, each averaged over
     `seeds` test sets of `test_set_size` samples: a smaller difference is a tie."""
     variance = (left * (1 - left) + right * (1 - right)) / (test_set_size * seeds)
@@ -205,7 +205,7 @@ def vision_orderings(cells: list[dict]) -> list[dict]:
     V1 R1 and R0 fail less than theta0; V2 R1 has the lowest failure rate of the five methods;
     V3 GD_a is no better than L2C; V4 R1 fails less than theta0 (highway, intersection,
     drone_static). A claim holds or fails on the means over seeds, and is a tie where the two
-    means differ by less than the test sets' sampling noise (`test_noise`)."""
+    means differ by less than the test sets' sampling noise (`sampling_noise`)."""
     out = []
     for task in dict.fromkeys(c["task"] for c in cells if c["task"] in VISION_TASKS):
         mine = [c for c in cells if c["task"] == task]
@@ -219,7 +219,7 @@ def vision_orderings(cells: list[dict]) -> list[dict]:
         def claim(name, left, right, left_lower=True):
             """The claim that `left` fails less than `right` (more, with left_lower=False)."""
             diffs = paired_differences(cells, task, left, right)
-            noise = test_noise(mean[left], mean[right], test_set_size, max(len(diffs), 1))
+            noise = sampling_noise(mean[left], mean[right], test_set_size, max(len(diffs), 1))
             gap = (mean[right] - mean[left]) * (1 if left_lower else -1)
             out.append({"task": task, "claim": name, "left": mean[left], "right": mean[right],
                         "verdict": "tie" if abs(gap) <= noise else "holds" if gap > 0 else "fails",

@@ -274,10 +274,10 @@ def test_vision_orderings_pair_seeds_and_name_the_verdict():
 
 
 def test_a_vision_claim_inside_the_test_sets_noise_is_a_tie():
-    from pipeline.study_report import test_noise, vision_orderings
+    from pipeline.study_report import sampling_noise, vision_orderings
 
     # two seeds of 1000 test samples at about 18 %: a 95 % interval of the difference is +-0.024
-    assert test_noise(0.18, 0.18, 1000, 2) == pytest.approx(1.96 * np.sqrt(2 * 0.18 * 0.82 / 2000))
+    assert sampling_noise(0.18, 0.18, 1000, 2) == pytest.approx(1.96 * np.sqrt(2 * 0.18 * 0.82 / 2000))
 
     def cell(method, seed, rate, size=1000):
         return {"task": "grasp_mug", "method": method, "seed": seed, "failure_rate": rate,
