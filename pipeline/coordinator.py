@@ -34,7 +34,8 @@ from pipeline.round_pipeline import RoundPipeline, prefixed
 from pipeline.run_state import BEFORE_ROUND_0, RunOutcome, RunState, run_dir_for, runs_root
 from pipeline.runtime import configure_jax
 from pipeline.tracking import Tracker, experiment_name, make_tracker
-from pipeline.tuning import KernelOptions, StepSizes, kernel_options, prior_weight, tuning_from_json
+from pipeline.tuning import (KernelOptions, StepSizes, kernel_options, prior_weight, target_acceptance,
+                             tuning_from_json)
 from pipeline import views
 from radium_core.keys import init_keys
 from radium_core.methods import get_method
@@ -63,8 +64,10 @@ def new_run_id() -> str:
 
 def round_settings(config: ExperimentConfig, options=None) -> dict[str, RoundSettings]:
     """Each population's RoundSettings; `options` (pipeline.tuning.kernel_options) sets the
-    repair prior's weight (the Gaussian prior's relative scale enters there)."""
+    repair prior's weight (the Gaussian prior's relative scale enters there), and the method's
+    kernel sets the acceptance rate an adapted step steers toward (pipeline.tuning)."""
     options = options or {}
+    method = get_method(config.method)
 
     def make(name, section):
         step = section.initial_step_size if section.step_size == "auto" else section.step_size
@@ -73,7 +76,8 @@ def round_settings(config: ExperimentConfig, options=None) -> dict[str, RoundSet
                              grad_clip=section.grad_clip, potential_scale=section.potential_scale,
                              prior_weight=weight,
                              perturbation_stddev=config.l2c.perturbation_stddev,
-                             baseline_update_rate=config.l2c.baseline_update_rate)
+                             baseline_update_rate=config.l2c.baseline_update_rate,
+                             target_acceptance=target_acceptance(method, section.target_acceptance))
 
     return {"repair": make("repair", config.repair), "predict": make("predict", config.predict)}
 

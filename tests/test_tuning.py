@@ -99,6 +99,27 @@ def test_random_walk_targets_0_23_and_predict_reports_only_its_population():
         {"repair": fixed(np.ones(10)), "predict": fixed(np.ones(10))})) == {"predict"}
 
 
+@pytest.mark.parametrize("method, target", [("r0", None), ("r1", 0.85)])
+def test_the_chains_steer_toward_the_target_the_summary_reports(isolated_project, method, target):
+    """The target reaches the kernels, not only the summary: r0's random walk settles near its
+    0.23 and MALA near a configured 0.85, far from MALA's default 0.57."""
+    from pipeline.coordinator import run_experiment
+    from toy_task import register_toy_task
+
+    chosen = [f"{name}.target_acceptance={target}" for name in ("repair", "predict")] if target else []
+    config = load_config("power14", [f"task={register_toy_task()}", f"method={method}", "executor=local",
+                                     "rounds=8", "steps_per_round=25", "chains=4", "quench_rounds=1",
+                                     "evaluation.test_set_size=16", "output.progress=false",
+                                     "tracking.enabled=false", *chosen])
+    expected = target or 0.23
+    assert {name: s.target_acceptance for name, s in round_settings(config).items()} == \
+        {"repair": expected, "predict": expected}
+    steps = run_experiment(config).summary["step_sizes"]
+    for name in ("repair", "predict"):
+        assert steps[name]["target_acceptance"] == expected
+        assert steps[name]["acceptance_after_warmup"] == pytest.approx(expected, abs=0.1)
+
+
 def test_tuning_survives_the_checkpoint_json_exactly():
     rng = np.random.default_rng(2)
     tuning = ChainTuning(rng.random(5).astype(np.float32),
