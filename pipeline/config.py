@@ -49,7 +49,8 @@ class SamplerConfig:
     step_size: FloatOrAuto = "auto"
     initial_step_size: float = 1e-3  # where step_size auto starts (ignored for a number)
     # what step_size auto aims at: null = 0.23 for random-walk kernels (r0), else 0.57 (MALA's
-    # optimum; for kernels without an MH test, the probability MALA would accept their move)
+    # optimum; ULA and L2C: the probability MALA would accept their move; GD: that of a MALA
+    # proposal from the chain's state)
     target_acceptance: Optional[float] = None
     # "block": a fixed diagonal scale per block (a network layer, a named parameter block): the
     # policy's per-layer RMS, or the prior's per-block spread; "none": one scale for all coordinates

@@ -164,6 +164,7 @@ def _step_note(s: dict) -> str:
     reached = s.get("acceptance_after_warmup")
     if s["mode"] == "auto":
         how = f"adapted toward acceptance {s['target_acceptance']:g}"
+        how += " of a MALA proposal (the moves are noise-free)" if s.get("adapted_on") == "mala_proposal" else ""
         how += f", {reached:.2f} after warm-up" if reached is not None else ""
     else:
         how = "fixed" + (f", acceptance {reached:.2f}" if reached is not None else "")

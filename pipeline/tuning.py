@@ -123,6 +123,9 @@ class StepSizes:
                         for name, section in self.sections.items()}
         self.updated = [name for name, moves in (("repair", method.repair), ("predict", method.predict))
                         if moves]
+        # noise-free gradient moves (GD) adapt on a MALA proposal, which nothing measures after
+        # warm-up (radium_core.rounds)
+        self.noise_free = method.kernel == "langevin" and method.use_gradients and not method.use_noise
 
     def is_auto(self, population: str) -> bool:
         return self.sections[population].step_size == "auto"
@@ -153,7 +156,8 @@ class StepSizes:
             step = tunings[name].step_size
             after = self.warmup_rounds if self.is_auto(name) else 0
             reached = [row[f"{name}/metropolis_probability"] for row in history
-                       if row["round"] > after and f"{name}/metropolis_probability" in row]
+                       if row["round"] > after and f"{name}/metropolis_probability" in row
+                       and not (self.noise_free and self.is_auto(name))]
             out[name] = {"mode": "auto" if self.is_auto(name) else "fixed",
                          "step_size": float(np.exp(np.mean(np.log(step)))),
                          "step_size_per_chain": [float(v) for v in step],
@@ -162,6 +166,8 @@ class StepSizes:
                          "warmup_rounds": self.warmup_rounds if self.is_auto(name) else 0,
                          "target_acceptance": self.targets[name] if self.is_auto(name) else None,
                          "acceptance_after_warmup": float(np.mean(reached)) if reached else None,
+                         "adapted_on": (None if not self.is_auto(name) else
+                                        "mala_proposal" if self.noise_free else "move"),
                          "preconditioner": section.preconditioner}
         return out
 

@@ -142,6 +142,18 @@ def make_parametric_population_update(problem: Any, method: Method, steps_per_ro
         stochastic = jnp.logical_and(stochastic, method.use_noise)
         state = init_state(positions, logdensity_fn)
 
+        def adaptation_probability(keys_now, previous, step_size, info):
+            """The acceptance rate the step adapts on: the move's own, except that a noise-free
+            gradient move (GD, a quench round) adapts on a MALA proposal from the same state
+            (samplers.langevin_probability); computed only while adapting."""
+            if method.kernel != "langevin" or not method.use_gradients:
+                return info.metropolis_probability
+            return jax.lax.cond(
+                jnp.logical_and(adapt, ~stochastic),
+                lambda: samplers.langevin_probability(keys_now, previous, logdensity_fn,
+                                                      step_size, numbers.scale, numbers.grad_clip),
+                lambda: info.metropolis_probability)
+
         def one_step(carry, keys_now):
             state, tuning, accept_sum, probability_sum, nan_count = carry
             previous = state
@@ -156,7 +168,8 @@ def make_parametric_population_update(problem: Any, method: Method, steps_per_ro
                     lambda new, old: jnp.where(keep.reshape(keep.shape + (1,) * (new.ndim - 1)), new, old),
                     state, previous)
                 info = info._replace(is_accepted=info.is_accepted & keep)
-            adapted = adaptation.update(tuning.dual_averaging, info.metropolis_probability,
+            adapted = adaptation.update(tuning.dual_averaging,
+                                        adaptation_probability(keys_now, previous, tuning.step_size, info),
                                         numbers.target_acceptance)
             dual_averaging = jax.tree_util.tree_map(lambda new, old: jnp.where(adapt, new, old),
                                                     adapted, tuning.dual_averaging)

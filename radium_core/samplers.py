@@ -105,6 +105,47 @@ def _log_transition(to: Array, start: Array, start_grad: Array, step_size, scale
     return -jnp.sum(residual**2, axis=-1) / (4.0 * step_size[:, 0])
 
 
+def _langevin_proposal(state: SamplerState, logdensity_fn: PopulationLogdensity, xi: Array, step_size,
+                       stochastic, scale: Array | None, use_gradients: bool,
+                       grad_clip) -> tuple[Array, Array, Array, Array]:
+    """The preconditioned Langevin proposal from `state` with noise `xi: (chains, dim)` (none
+    where `stochastic` is false): `(proposal, its log-density, its cleaned and clipped gradient,
+    log MH ratio)`; a NaN ratio becomes -inf."""
+    position = state.position
+    dim = position.shape[-1]
+    scale = jnp.ones((dim,), position.dtype) if scale is None else jnp.asarray(scale, position.dtype)
+    step = jnp.broadcast_to(jnp.asarray(step_size, position.dtype), position.shape[:1])[:, None]
+    grad = state.logdensity_grad if use_gradients else jnp.zeros_like(position)
+    noise_scale = jnp.where(stochastic, jnp.sqrt(2.0 * step), 0.0)
+    proposal = position + step * (scale * grad) + noise_scale * (scale * xi)
+
+    new_logdensity, new_grad = _evaluate(logdensity_fn, proposal, use_gradients)
+    # a non-finite log-density rules the proposal out; non-finite gradient entries become 0
+    # (rejecting those points too would give them zero weight)
+    new_grad = scale * jnp.where(jnp.isfinite(new_grad), new_grad, 0.0)
+    new_grad = clip_to_norm(new_grad, jnp.linalg.norm(xi, axis=-1) * grad_clip)
+
+    # the Langevin kernel's ratio; for RMH (no gradients) the transition terms cancel
+    log_alpha = (new_logdensity - state.logdensity
+                 + _log_transition(position, proposal, new_grad, step, scale)
+                 - _log_transition(proposal, position, grad, step, scale))
+    return proposal, new_logdensity, new_grad, jnp.where(jnp.isnan(log_alpha), -jnp.inf, log_alpha)
+
+
+def langevin_probability(keys: Array, state: SamplerState, logdensity_fn: PopulationLogdensity,
+                         step_size, scale: Array | None = None, grad_clip=jnp.inf) -> Array:
+    """`(chains,)` min(1, MH ratio) of a MALA proposal from `state`, with the noise of `keys`.
+
+    What a noise-free move's step adapts on: on a Gaussian the gradient-ascent move itself is
+    accepted with probability 1 wherever it is stable, so steering its own rate to a target
+    below 1 would push the step past stability; MALA's rate keeps it where MALA's would be.
+    """
+    xi, _ = chain_noise(keys, state.position.shape[-1])
+    _, new_logdensity, _, log_alpha = _langevin_proposal(state, logdensity_fn, xi, step_size, True,
+                                                         scale, True, grad_clip)
+    return jnp.where(jnp.isfinite(new_logdensity), jnp.exp(jnp.minimum(log_alpha, 0.0)), 0.0)
+
+
 def build_kernel(use_gradients: bool, use_mh: bool, grad_clip: float = jnp.inf) -> Callable:
     """Build `kernel(keys, state, logdensity_fn, step_size, stochastic, scale) -> (SamplerState, StepInfo)`.
 
@@ -115,27 +156,10 @@ def build_kernel(use_gradients: bool, use_mh: bool, grad_clip: float = jnp.inf) 
 
     def kernel(keys: Array, state: SamplerState, logdensity_fn: PopulationLogdensity,
                step_size, stochastic=True, scale: Array | None = None) -> tuple[SamplerState, StepInfo]:
-        position = state.position
-        dim = position.shape[-1]
-        scale = jnp.ones((dim,), position.dtype) if scale is None else jnp.asarray(scale, position.dtype)
-        step = jnp.broadcast_to(jnp.asarray(step_size, position.dtype), position.shape[:1])[:, None]
-        grad = state.logdensity_grad if use_gradients else jnp.zeros_like(position)
-        xi, log_uniform = chain_noise(keys, dim)
-        noise_scale = jnp.where(stochastic, jnp.sqrt(2.0 * step), 0.0)
-        proposal = position + step * (scale * grad) + noise_scale * (scale * xi)
-
-        new_logdensity, new_grad = _evaluate(logdensity_fn, proposal, use_gradients)
-        # a non-finite log-density rules the proposal out; non-finite gradient entries become 0
-        # (rejecting those points too would give them zero weight)
+        xi, log_uniform = chain_noise(keys, state.position.shape[-1])
+        proposal, new_logdensity, new_grad, log_alpha = _langevin_proposal(
+            state, logdensity_fn, xi, step_size, stochastic, scale, use_gradients, grad_clip)
         is_nan = ~jnp.isfinite(new_logdensity)
-        new_grad = scale * jnp.where(jnp.isfinite(new_grad), new_grad, 0.0)
-        new_grad = clip_to_norm(new_grad, jnp.linalg.norm(xi, axis=-1) * grad_clip)
-
-        # the Langevin kernel's ratio; for RMH (no gradients) the transition terms cancel
-        log_alpha = (new_logdensity - state.logdensity
-                     + _log_transition(position, proposal, new_grad, step, scale)
-                     - _log_transition(proposal, position, grad, step, scale))
-        log_alpha = jnp.where(jnp.isnan(log_alpha), -jnp.inf, log_alpha)
         metropolis_probability = jnp.where(is_nan, 0.0, jnp.exp(jnp.minimum(log_alpha, 0.0)))
         if use_mh:
             mh_accept = jnp.where(stochastic, log_uniform < log_alpha, True)
@@ -148,7 +172,7 @@ def build_kernel(use_gradients: bool, use_mh: bool, grad_clip: float = jnp.inf) 
 
         keep = is_accepted[:, None]
         new_state = SamplerState(
-            position=jnp.where(keep, proposal, position),
+            position=jnp.where(keep, proposal, state.position),
             logdensity=jnp.where(is_accepted, new_logdensity, state.logdensity),
             logdensity_grad=jnp.where(keep, new_grad, state.logdensity_grad),
         )

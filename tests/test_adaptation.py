@@ -3,7 +3,8 @@
 * dual averaging on 1-D random-walk Metropolis, whose acceptance is known in closed form;
 * adapted, preconditioned MALA on a Gaussian whose variances span 1e-4 to 1e2;
 * preconditioned MALA stays exact: many independent chains' end points pass a KS test;
-* the round update adapts only when asked, and the pipeline's tuning pools and fixes the step.
+* the round update adapts only when asked, and the pipeline's tuning pools and fixes the step;
+* a noise-free gradient step adapts to where gradient ascent on a Gaussian is stable.
 """
 
 from __future__ import annotations
@@ -14,7 +15,9 @@ import numpy as np
 import pytest
 from scipy import stats
 
-from radium_core import adaptation, samplers
+from toy_task import small_gaussian_task
+
+from radium_core import adaptation, keys, methods, rounds, samplers
 from radium_core.preconditioning import block_scale
 
 
@@ -146,3 +149,26 @@ def test_preconditioned_mala_is_exact_and_ula_is_not(use_mh, passes):
         assert p0 > 0.01 and p1 > 0.01, (p0, p1)
     else:
         assert min(p0, p1) < 1e-3, (p0, p1)
+
+
+def test_a_noise_free_step_adapts_to_where_gradient_ascent_is_stable():
+    """GD on N(0, I) (the toy task's repair target at tau 0: its prior alone) is stable iff its
+    step is below 2, where its own move is always accepted; so the step adapts on a MALA proposal
+    from the chain's state, settles below 2, and the chains then converge to the mode (steered by
+    the move's own rate, it settles near 2.25 and the chains blow up once it is fixed)."""
+    task = small_gaussian_task("gaussian3", lambda t, p: jnp.sum((t - p) ** 2), 6.0)
+    update = jax.jit(rounds.make_parametric_population_update(task, methods.get_method("gd_r"), 200,
+                                                              keys.REPAIR))
+    chains = 16
+    thetas = 3.0 * jax.random.normal(jax.random.PRNGKey(0), (chains, 3))
+    phis = jnp.zeros((2, 3))
+    numbers = rounds.SamplerNumbers(*(np.float32(v) for v in (1e-3, np.inf, 1, 1, 0.1, 0.5, 0.57)),
+                                    np.ones(3, np.float32))
+    start = rounds.fixed_tuning(np.full(chains, 1e-3, np.float32))
+    warm, _, _, tuning = update(keys.chain_round_keys(0, keys.REPAIR, jnp.arange(chains), 1), thetas,
+                                phis, np.float32(0.0), np.bool_(True), numbers, start, np.bool_(True))
+    kept = np.asarray(adaptation.final_step_size(tuning.dual_averaging))
+    assert np.all((kept > 0.1) & (kept < 2.0)), kept
+    final, *_ = update(keys.chain_round_keys(0, keys.REPAIR, jnp.arange(chains), 2), warm, phis,
+                       np.float32(0.0), np.bool_(True), numbers, rounds.fixed_tuning(kept), np.bool_(False))
+    assert np.abs(np.asarray(final)).max() < 1e-3

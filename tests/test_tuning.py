@@ -97,6 +97,11 @@ def test_random_walk_targets_0_23_and_predict_reports_only_its_population():
     assert StepSizes(config, get_method("r0")).targets == {"repair": 0.23, "predict": 0.23}
     assert set(StepSizes(config, get_method("predict")).summary(
         {"repair": fixed(np.ones(10)), "predict": fixed(np.ones(10))})) == {"predict"}
+    history = [{"round": r, "repair/metropolis_probability": 1.0} for r in range(1, 11)]
+    gd = StepSizes(config, get_method("gd_r")).summary({"repair": fixed(np.ones(10))}, history)
+    # a noise-free move is accepted with probability 1 wherever it is stable: its own rate says
+    # nothing about the target, which it adapted on through MALA proposals
+    assert gd["repair"]["adapted_on"] == "mala_proposal" and gd["repair"]["acceptance_after_warmup"] is None
 
 
 @pytest.mark.parametrize("method, target", [("r0", None), ("r1", 0.85)])
