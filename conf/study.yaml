@@ -14,7 +14,7 @@ profiles:
   # vision scripts, the block-mean prior around theta0 and its potential scales.
   paper:
     power14: [repair.step_size=1e-06, repair.preconditioner=none, predict.step_size=0.01, predict.preconditioner=none]
-    power57: [repair.step_size=1e-06, repair.preconditioner=none, predict.step_size=0.0001, predict.preconditioner=none]
+    power57: [repair.step_size=1e-06, repair.preconditioner=none, predict.step_size=0.0001, predict.preconditioner=none, repair.potential_scale=1]
     search3v5: [repair.step_size=0.001, repair.preconditioner=none, predict.step_size=0.001, predict.preconditioner=none]
     search6v10: [repair.step_size=0.001, repair.preconditioner=none, predict.step_size=0.001, predict.preconditioner=none]
     search12v20: [repair.step_size=0.001, repair.preconditioner=none, predict.step_size=0.001, predict.preconditioner=none]
