@@ -19,9 +19,11 @@ PopulationLogdensity = Callable[[Array], Array]  # (chains, dim) -> (chains,)
 def failure_potential(cost: Array, failure_level: float, scale: float) -> Array:
     """Failure log-likelihood -L * elu(J* - J): a linear pull toward J > J*, a bonus < L beyond.
 
-    Paper eq. (failure_logprob_basic) with the reference code's scale L; elementwise.
+    Paper eq. (failure_logprob_basic) with the reference code's scale L; elementwise. A
+    non-finite cost gives -inf, so no chain moves there: the bonus saturates at L as J grows, so
+    J = inf would score as a plain failure here while every repair chain meets -inf there.
     """
-    return -scale * jax.nn.elu(failure_level - cost)
+    return jnp.where(jnp.isfinite(cost), -scale * jax.nn.elu(failure_level - cost), -jnp.inf)
 
 
 def repair_potential(cost: Array, failure_level: float, scale: float) -> Array:

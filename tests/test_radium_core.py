@@ -70,6 +70,14 @@ def test_elu_potentials_at_known_points():
                                [2.0 * (1.0 - np.exp(-0.5)), 0.0, -2.0], rtol=1e-6)
 
 
+def test_an_infinite_cost_is_no_place_for_a_failure_chain():
+    """J = inf would earn the saturated failure bonus L while every repair chain scores -inf
+    there (an L2C failure population that left the prior reached such a point on search6v10)."""
+    blown_up = jnp.array([jnp.inf, jnp.nan, 3.0])
+    assert np.all(np.isneginf(np.asarray(logdensity.failure_potential(blown_up, 1.0, 2.0))[:2]))
+    assert np.isneginf(float(logdensity.repair_potential(jnp.inf, 1.0, 2.0)))
+
+
 def grid():
     thetas = jax.random.normal(jax.random.PRNGKey(0), (3, 2))
     phis = jax.random.normal(jax.random.PRNGKey(1), (4, 2))
