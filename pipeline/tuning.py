@@ -123,9 +123,8 @@ class StepSizes:
                         for name, section in self.sections.items()}
         self.updated = [name for name, moves in (("repair", method.repair), ("predict", method.predict))
                         if moves]
-        # noise-free gradient moves (GD) adapt on a MALA proposal, which nothing measures after
-        # warm-up (radium_core.rounds)
-        self.noise_free = method.kernel == "langevin" and method.use_gradients and not method.use_noise
+        # GD adapts on a MALA proposal, which nothing measures after warm-up (radium_core.rounds)
+        self.noise_free = method.moves_without_noise
 
     def is_auto(self, population: str) -> bool:
         return self.sections[population].step_size == "auto"
@@ -155,9 +154,9 @@ class StepSizes:
             section = self.sections[name]
             step = tunings[name].step_size
             after = self.warmup_rounds if self.is_auto(name) else 0
+            measured = not (self.noise_free and self.is_auto(name))
             reached = [row[f"{name}/metropolis_probability"] for row in history
-                       if row["round"] > after and f"{name}/metropolis_probability" in row
-                       and not (self.noise_free and self.is_auto(name))]
+                       if measured and row["round"] > after and f"{name}/metropolis_probability" in row]
             out[name] = {"mode": "auto" if self.is_auto(name) else "fixed",
                          "step_size": float(np.exp(np.mean(np.log(step)))),
                          "step_size_per_chain": [float(v) for v in step],

@@ -29,6 +29,11 @@ class Method(NamedTuple):
     quench_dps_only: bool = True
     description: str = ""
 
+    @property
+    def moves_without_noise(self) -> bool:
+        """Gradient ascent (GD): its step adapts on a MALA proposal, not on its own move."""
+        return self.kernel == "langevin" and self.use_gradients and not self.use_noise
+
 
 METHODS: dict[str, Method] = {
     "r1": Method("r1", "langevin", use_gradients=True, use_mh=True, use_noise=True, predict=True,
